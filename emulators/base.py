@@ -1,0 +1,171 @@
+"""What every emulator process shares: backplane session, liveliness, live faults, events, lifecycle.
+
+An emulator is a :class:`Emulator` subclass that owns its explicit state and implements
+:meth:`Emulator.setup`, :meth:`Emulator.tick` and :meth:`Emulator.status`.  :meth:`Emulator.run` is the
+process's main loop: a fixed tick on absolute deadlines (late ticks are reported to ``tick`` through
+``now_ns``, so physics can sub-step), live fault updates from Zenoh, a status JSON a few times a second,
+and a clean shutdown on SIGINT/SIGTERM.  ``freeze`` keeps the process and its liveliness token alive
+but stops ticking, like a hung device.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import random
+import signal
+import time
+from abc import ABC, abstractmethod
+from typing import Any
+
+from rcbench.protocols.backplane import BackplaneConfig, open_session
+from rcbench.emulators.faults import FaultSettings
+
+STATUS_PERIOD_S = 0.2
+
+
+class Emulator(ABC):
+    #: the emulator's name: its backplane role, key prefix and liveliness token name
+    name: str = "emulator"
+
+    def __init__(self, backplane: BackplaneConfig, faults: FaultSettings | None = None,
+                 tick_s: float = 0.001, seed: int = 0) -> None:
+        if not (0.0 < tick_s <= 0.1):
+            raise ValueError(f"{self.name}: tick_s must be in (0, 0.1] s, got {tick_s}")
+        self.backplane = backplane
+        self.keys = backplane.keys
+        self.faults = faults or FaultSettings()
+        self.tick_s = tick_s
+        self.rng = random.Random(seed)
+        self.log = logging.getLogger(f"rcbench.emulators.{self.name}")
+        self.session = None
+        self._token = None
+        self._fault_sub = None
+        self._events_pub = None
+        self._status_pub = None
+        self._stop_requested = False
+        self._exit_code = 0
+        self.ticks = 0
+        self.late_ticks = 0
+
+    # --- to implement ---------------------------------------------------------------------------
+    @abstractmethod
+    def setup(self) -> None:
+        """Open sockets/buses and declare publishers and subscribers (``self.session`` is open)."""
+
+    @abstractmethod
+    def tick(self, now_ns: int) -> None:
+        """Advance the emulator to ``now_ns`` (monotonic); called every ``tick_s`` unless frozen."""
+
+    @abstractmethod
+    def status(self) -> dict[str, Any]:
+        """Counters and state for the status JSON."""
+
+    def teardown(self) -> None:
+        """Close what :meth:`setup` opened."""
+
+    def on_faults_changed(self, old: FaultSettings, new: FaultSettings) -> None:
+        """Hook for emulators that react to a fault edge (e.g. e-stop)."""
+
+    # --- lifecycle ------------------------------------------------------------------------------
+    def open(self) -> None:
+        self.session = open_session(self.backplane, self.name)
+        import zenoh
+
+        self._fault_sub = self.session.declare_subscriber(self.keys.fault(self.name), zenoh.handlers.FifoChannel(64))
+        self._events_pub = self.session.declare_publisher(self.keys.events(self.name))
+        self._status_pub = self.session.declare_publisher(self.keys.status(self.name))
+        self.setup()
+        # The token last: a harness that sees it may rely on every socket and publisher being ready.
+        self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
+        self.event("info", f"{self.name} emulator up", faults=self.faults.active)
+
+    def close(self) -> None:
+        try:
+            self.teardown()
+        finally:
+            if self._token is not None:
+                self._token.undeclare()
+                self._token = None
+            if self.session is not None:
+                self.session.close()
+                self.session = None
+
+    def request_stop(self, exit_code: int = 0, reason: str = "") -> None:
+        if reason:
+            self.event("warning" if exit_code else "info", reason)
+        self._exit_code = exit_code
+        self._stop_requested = True
+
+    def install_signal_handlers(self) -> None:
+        def handler(signum, _frame):
+            self.request_stop(0, f"{self.name}: {signal.Signals(signum).name} received, shutting down")
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+    def run(self, duration_s: float | None = None) -> int:
+        """Open, loop until stopped (or ``duration_s``), close.  Returns the process exit code."""
+        self.open()
+        try:
+            period_ns = int(self.tick_s * 1e9)
+            start_ns = time.monotonic_ns()
+            deadline = start_ns
+            next_status = start_ns
+            end_ns = None if duration_s is None else start_ns + int(duration_s * 1e9)
+            while not self._stop_requested:
+                now = time.monotonic_ns()
+                if end_ns is not None and now >= end_ns:
+                    break
+                self._poll_faults()
+                if not self.faults.freeze:
+                    self.tick(now)
+                    self.ticks += 1
+                if now >= next_status:
+                    next_status = now + int(STATUS_PERIOD_S * 1e9)
+                    self._publish_status(now)
+                deadline += period_ns
+                remaining = deadline - time.monotonic_ns()
+                if remaining > 0:
+                    time.sleep(remaining / 1e9)
+                else:
+                    self.late_ticks += 1
+                    if remaining < -10 * period_ns:   # far behind (e.g. stopped by a debugger): resync
+                        deadline = time.monotonic_ns()
+        finally:
+            self.event("info", f"{self.name} emulator stopping", **self.status())
+            self.close()
+        return self._exit_code
+
+    # --- services for subclasses ----------------------------------------------------------------
+    def event(self, level: str, message: str, **fields: Any) -> None:
+        """A log line to stderr and to the backplane (the recorder stores these as foxglove.Log)."""
+        getattr(self.log, "warning" if level == "warning" else "error" if level == "error" else "info")(
+            "%s %s", message, json.dumps(fields) if fields else "")
+        if self._events_pub is not None:
+            payload = {"t_ns": time.monotonic_ns(), "level": level, "emulator": self.name, "message": message}
+            payload.update(fields)
+            self._events_pub.put(json.dumps(payload, default=str))
+
+    def _poll_faults(self) -> None:
+        while True:
+            sample = self._fault_sub.try_recv()
+            if sample is None:
+                return
+            try:
+                changes = json.loads(bytes(sample.payload.to_bytes()))
+                if not isinstance(changes, dict):
+                    raise ValueError("fault update must be a JSON object")
+                new = self.faults.updated(changes)
+            except (ValueError, TypeError) as exc:
+                self.event("warning", f"rejected fault update: {exc}")
+                continue
+            old, self.faults = self.faults, new
+            self.event("info", "faults changed", faults=new.active)
+            self.on_faults_changed(old, new)
+
+    def _publish_status(self, now_ns: int) -> None:
+        body = {"t_ns": now_ns, "emulator": self.name, "ticks": self.ticks, "late_ticks": self.late_ticks,
+                "faults": self.faults.active}
+        body.update(self.status())
+        self._status_pub.put(json.dumps(body, default=str))

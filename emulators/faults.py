@@ -1,0 +1,128 @@
+"""Fault injection shared by the emulators (SPEC 5).
+
+Faults are set at start (command-line flags / TOML) and live over Zenoh (a JSON object with any
+subset of the fields of :class:`FaultSettings` put on ``rcbench/<bench>/<emulator>/fault``).
+
+* Wire faults (``loss_pct``, ``delay_s``, ``jitter_s``, ``duplicate_pct``) act on every datagram or
+  frame the emulator sends *and* on every one it receives, each direction drawn independently, the way
+  a lossy link would.  :class:`WireFaults` turns one packet into zero, one or two deliveries at
+  future instants; the emulator's loop releases them when due.
+* Sensor faults (``force_noise_N``, ``force_bias_N``, ``force_spike_N`` at ``force_spike_rate_hz``)
+  corrupt the measured force (the iiwa's wrench estimate).
+* ``estop``: the crane PLC reports an e-stop and ramps to zero (a status bit, not a safety function).
+* ``freeze``: the process stays alive (liveliness token kept) but stops sending and integrating,
+  like a hung controller.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import random
+from dataclasses import dataclass, fields, replace
+from typing import Any, Generic, Iterator, TypeVar
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class FaultSettings:
+    loss_pct: float = 0.0
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    duplicate_pct: float = 0.0
+    force_noise_N: float = 0.0
+    force_bias_N: float = 0.0
+    force_spike_N: float = 0.0
+    force_spike_rate_hz: float = 0.0
+    estop: bool = False
+    freeze: bool = False
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.type in ("bool", bool):
+                if not isinstance(value, bool):
+                    raise ValueError(f"fault {f.name}: expected true/false, got {value!r}")
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"fault {f.name}: expected a finite number, got {value!r}")
+            if value < 0 and f.name != "force_bias_N":
+                raise ValueError(f"fault {f.name}: must be >= 0, got {value}")
+        for name in ("loss_pct", "duplicate_pct"):
+            if getattr(self, name) > 100:
+                raise ValueError(f"fault {name}: a percentage <= 100, got {getattr(self, name)}")
+
+    def updated(self, changes: dict[str, Any]) -> "FaultSettings":
+        """A copy with ``changes`` applied; unknown keys are an error naming the key."""
+        known = {f.name for f in fields(self)}
+        unknown = sorted(set(changes) - known)
+        if unknown:
+            raise ValueError(f"unknown fault setting(s) {unknown}; known: {sorted(known)}")
+        return replace(self, **changes)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @property
+    def active(self) -> dict[str, Any]:
+        default = FaultSettings()
+        return {k: v for k, v in self.as_dict().items() if v != getattr(default, k)}
+
+
+class WireFaults(Generic[T]):
+    """Loss, delay, jitter and duplication for one direction of one wire.
+
+    ``submit(now_ns, item)`` queues the item's deliveries; ``due(now_ns)`` yields what is due, in
+    order.  Delay and jitter keep per-packet order only statistically, as a real network does.
+    """
+
+    def __init__(self, rng: random.Random) -> None:
+        self._rng = rng
+        self._queue: list[tuple[int, int, T]] = []
+        self._seq = 0
+        self.dropped = 0
+        self.duplicated = 0
+
+    def submit(self, now_ns: int, item: T, faults: FaultSettings) -> None:
+        if faults.loss_pct and self._rng.random() * 100.0 < faults.loss_pct:
+            self.dropped += 1
+            return
+        copies = 1
+        if faults.duplicate_pct and self._rng.random() * 100.0 < faults.duplicate_pct:
+            copies = 2
+            self.duplicated += 1
+        for _ in range(copies):
+            delay_s = faults.delay_s
+            if faults.jitter_s:
+                delay_s += self._rng.uniform(0.0, faults.jitter_s)
+            self._seq += 1
+            heapq.heappush(self._queue, (now_ns + int(delay_s * 1e9), self._seq, item))
+
+    def due(self, now_ns: int) -> Iterator[T]:
+        while self._queue and self._queue[0][0] <= now_ns:
+            yield heapq.heappop(self._queue)[2]
+
+    def clear(self) -> None:
+        self._queue.clear()
+
+    def __len__(self) -> int:
+        return len(self._queue)
+
+
+class ForceFaults:
+    """Noise, bias and spikes on a measured force (N)."""
+
+    def __init__(self, rng: random.Random) -> None:
+        self._rng = rng
+        self.spikes = 0
+
+    def corrupt(self, force_N: float, dt_s: float, faults: FaultSettings) -> float:
+        out = force_N + faults.force_bias_N
+        if faults.force_noise_N:
+            out += self._rng.gauss(0.0, faults.force_noise_N)
+        if faults.force_spike_N and faults.force_spike_rate_hz:
+            if self._rng.random() < faults.force_spike_rate_hz * dt_s:
+                self.spikes += 1
+                out += faults.force_spike_N * self._rng.choice((-1.0, 1.0))
+        return out

@@ -1,0 +1,226 @@
+"""The emulator backplane (SPEC 4.3): Zenoh session configuration, key layout, sample layouts.
+
+Every process of a bench (the three emulators, the harness, the recorder, tools) opens its Zenoh
+session through :func:`open_session`, so the rules of the workplace hold in one place:
+
+* peer mode, endpoints on ``tcp/127.0.0.1`` only, multicast scouting **off**;
+* each process *role* listens on a fixed port ``base_port + offset`` and connects to the ports of all
+  other roles (Zenoh retries until they are up), so processes may start in any order;
+* a bench spread over several machines instead gives a ``router`` endpoint (a ``zenohd``), and then
+  every process only connects to it.
+
+Keys live under ``rcbench/<bench>/...``; :class:`Keys` builds them.  Hot-path samples are
+fixed-layout little-endian binary structs (one :class:`SampleLayout` each) so that a reader can
+decode them without per-field Python work; low-rate status and fault controls are JSON.
+
+Timestamps on the backplane are ``time.monotonic_ns()`` of the publishing process: all processes on
+one host share CLOCK_MONOTONIC, which is what makes the one-way latency measurements possible.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass, field
+from typing import Any
+
+# --- process roles and their listening ports -------------------------------------------------------
+
+DEFAULT_BENCH = "local"
+DEFAULT_BASE_PORT = 7460
+LOOPBACK = "127.0.0.1"
+
+#: Role name -> offset from the base port.  A process with role ``None`` (a tool, a test client)
+#: listens nowhere and only connects.
+ROLE_PORT_OFFSET: dict[str, int] = {
+    "plant": 0,
+    "iiwa": 1,
+    "crane": 2,
+    "harness": 3,
+    "recorder": 4,
+}
+
+EMULATOR_NAMES = ("plant", "iiwa", "crane")
+
+
+@dataclass(frozen=True)
+class BackplaneConfig:
+    """Where a bench's processes meet.  ``router``: e.g. ``"tcp/127.0.0.1:7447"`` of a zenohd."""
+
+    bench: str = DEFAULT_BENCH
+    base_port: int = DEFAULT_BASE_PORT
+    host: str = LOOPBACK
+    router: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.bench or any(c in self.bench for c in "/*?#$ "):
+            raise ValueError(f"bench name {self.bench!r} must be a single Zenoh key chunk")
+        if not (1024 <= self.base_port <= 65535 - len(ROLE_PORT_OFFSET)):
+            raise ValueError(f"base_port {self.base_port} out of range 1024..{65535 - len(ROLE_PORT_OFFSET)}")
+
+    def endpoint(self, role: str) -> str:
+        return f"tcp/{self.host}:{self.base_port + ROLE_PORT_OFFSET[role]}"
+
+    def zenoh_config_json(self, role: str | None) -> dict[str, Any]:
+        """The Zenoh configuration (as JSON-able dict) of a process with this role."""
+        if self.router:
+            listen: list[str] = []
+            connect = [self.router]
+        else:
+            listen = [self.endpoint(role)] if role else []
+            connect = [self.endpoint(r) for r in ROLE_PORT_OFFSET if r != role]
+        return {
+            "mode": "peer",
+            "listen": {"endpoints": listen},
+            "connect": {"endpoints": connect},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
+        }
+
+    @property
+    def keys(self) -> "Keys":
+        return Keys(self.bench)
+
+
+def open_session(config: BackplaneConfig, role: str | None):
+    """Open a Zenoh session for a process of ``role`` (see :data:`ROLE_PORT_OFFSET`)."""
+    import zenoh  # imported here so that pure-maths users of protocols/ need not load Zenoh
+
+    if role is not None and role not in ROLE_PORT_OFFSET:
+        raise ValueError(f"unknown backplane role {role!r}; known: {sorted(ROLE_PORT_OFFSET)}")
+    zconf = zenoh.Config()
+    for key, value in _flatten(config.zenoh_config_json(role)).items():
+        zconf.insert_json5(key, json.dumps(value))
+    return zenoh.open(zconf)
+
+
+def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(_flatten(value, path + "/"))
+        else:
+            flat[path] = value
+    return flat
+
+
+# --- key layout ------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions of one bench (SPEC 4.3)."""
+
+    bench: str = DEFAULT_BENCH
+
+    @property
+    def root(self) -> str:
+        return f"rcbench/{self.bench}"
+
+    # physics shared between emulators (hot path, binary layouts below)
+    @property
+    def ee_position(self) -> str:          # iiwa -> plant: flange position (m, world)
+        return f"{self.root}/iiwa/ee_position"
+
+    @property
+    def trolley_position(self) -> str:     # crane -> plant: trolley/bridge/hoist position (m)
+        return f"{self.root}/crane/trolley_position"
+
+    @property
+    def contact_force(self) -> str:        # plant -> iiwa: force the robot applies to the payload (N)
+        return f"{self.root}/plant/contact_force"
+
+    @property
+    def plant_truth(self) -> str:          # plant -> anyone: payload position, sway angle, contact
+        return f"{self.root}/plant/truth"
+
+    # per-emulator telemetry
+    def wire_rx(self, emulator: str) -> str:   # every datagram/frame the emulator received
+        return f"{self.root}/{emulator}/wire/rx"
+
+    def wire_tx(self, emulator: str) -> str:   # every datagram/frame the emulator sent
+        return f"{self.root}/{emulator}/wire/tx"
+
+    def truth(self, emulator: str) -> str:     # the emulator's internal state (binary, per tick)
+        return f"{self.root}/{emulator}/truth"
+
+    def status(self, emulator: str) -> str:    # JSON counters and state, a few Hz
+        return f"{self.root}/{emulator}/status"
+
+    def events(self, emulator: str) -> str:    # JSON log lines: rejections, faults, state changes
+        return f"{self.root}/{emulator}/events"
+
+    def fault(self, emulator: str) -> str:     # JSON fault-injection settings (partial updates)
+        return f"{self.root}/{emulator}/fault"
+
+    def alive(self, process: str) -> str:      # liveliness token
+        return f"{self.root}/alive/{process}"
+
+    @property
+    def alive_all(self) -> str:
+        return f"{self.root}/alive/*"
+
+    @property
+    def everything(self) -> str:
+        return f"{self.root}/**"
+
+
+# --- binary sample layouts -------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SampleLayout:
+    """A fixed-layout little-endian sample: ``struct`` for one at a time, numpy dtype for bulk."""
+
+    name: str
+    fields: tuple[tuple[str, str], ...]   # (field name, struct code)
+    _struct: struct.Struct = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_struct", struct.Struct("<" + "".join(c for _, c in self.fields)))
+
+    @property
+    def size(self) -> int:
+        return self._struct.size
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(n for n, _ in self.fields)
+
+    def pack(self, *values) -> bytes:
+        return self._struct.pack(*values)
+
+    def unpack(self, data: bytes | bytearray | memoryview) -> tuple:
+        if len(data) != self._struct.size:
+            raise ValueError(f"{self.name}: expected {self._struct.size} bytes, got {len(data)}")
+        return self._struct.unpack(data)
+
+    def numpy_dtype(self):
+        import numpy as np
+
+        codes = {"q": "<i8", "Q": "<u8", "d": "<f8", "I": "<u4", "H": "<u2", "B": "u1", "i": "<i4"}
+        return np.dtype([(n, codes[c]) for n, c in self.fields])
+
+
+#: t_ns: monotonic ns at publication; positions in metres, world frame (x along the rail).
+EE_POSITION = SampleLayout("ee_position", (("t_ns", "q"), ("x_m", "d"), ("y_m", "d"), ("z_m", "d")))
+TROLLEY_POSITION = SampleLayout("trolley_position", (("t_ns", "q"), ("x_m", "d"), ("y_m", "d"), ("z_m", "d")))
+#: The force the robot applies to the payload, world frame: +x when the robot pushes along +x.
+CONTACT_FORCE = SampleLayout("contact_force", (("t_ns", "q"), ("fx_N", "d"), ("fy_N", "d"), ("fz_N", "d")))
+PLANT_TRUTH = SampleLayout(
+    "plant_truth",
+    (("t_ns", "q"), ("payload_x_m", "d"), ("payload_z_m", "d"), ("sway_rad", "d"),
+     ("sway_rate_radps", "d"), ("trolley_x_m", "d"), ("ee_x_m", "d"), ("contact", "B")),
+)
+#: One datagram/frame seen on an emulator's wire.  ``ident``: CAN id, or UDP port; ``digest``: first
+#: 8 bytes of BLAKE2b of the payload (lets the harness match its own send log); ``verdict`` 0 = valid,
+#: else an emulator-specific rejection code.
+WIRE_EVENT = SampleLayout(
+    "wire_event",
+    (("t_ns", "q"), ("ident", "I"), ("length", "H"), ("digest", "Q"), ("verdict", "B")),
+)
+
+
+def payload_digest(payload: bytes) -> int:
+    """The 64-bit digest that ties a harness send log entry to the emulator's receive stamp."""
+    import hashlib
+
+    return int.from_bytes(hashlib.blake2b(payload, digest_size=8).digest(), "little")

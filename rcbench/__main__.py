@@ -1,0 +1,3 @@
+from rcbench.harness.cli import main
+
+raise SystemExit(main())
