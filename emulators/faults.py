@@ -126,3 +126,56 @@ class ForceFaults:
                 self.spikes += 1
                 out += faults.force_spike_N * self._rng.choice((-1.0, 1.0))
         return out
+
+
+# --- command-line flags shared by every emulator ---------------------------------------------------
+
+#: flag -> FaultSettings field (flags use lower-case unit suffixes, the dataclass the SI spelling)
+_FAULT_FLAGS: dict[str, str] = {
+    "--loss-pct": "loss_pct",
+    "--delay-s": "delay_s",
+    "--jitter-s": "jitter_s",
+    "--duplicate-pct": "duplicate_pct",
+    "--force-noise-n": "force_noise_N",
+    "--force-bias-n": "force_bias_N",
+    "--force-spike-n": "force_spike_N",
+    "--force-spike-rate-hz": "force_spike_rate_hz",
+}
+
+
+def add_fault_arguments(parser) -> None:
+    """Add the fault-injection flags (an argparse group "fault injection") to ``parser``.
+
+    Every flag defaults to ``None`` ("not given"), so :func:`faults_from_args` can layer the flags
+    over settings from a TOML file without resetting what the file set.
+    """
+    group = parser.add_argument_group("fault injection (also settable live with `rcbench fault`)")
+    helps = {
+        "loss_pct": "drop this %% of datagrams/frames, each direction",
+        "delay_s": "delay every datagram/frame by this many seconds",
+        "jitter_s": "add a uniform random delay in [0, JITTER] s",
+        "duplicate_pct": "duplicate this %% of datagrams/frames",
+        "force_noise_N": "Gaussian noise std (N) on the measured force",
+        "force_bias_N": "constant bias (N) on the measured force",
+        "force_spike_N": "amplitude (N) of random force spikes",
+        "force_spike_rate_hz": "mean rate (1/s) of force spikes",
+    }
+    for flag, name in _FAULT_FLAGS.items():
+        group.add_argument(flag, dest=f"fault_{name}", type=float, default=None, metavar="X", help=helps[name])
+    group.add_argument("--estop", dest="fault_estop", action="store_const", const=True, default=None,
+                       help="start with the e-stop status bit set (crane)")
+    group.add_argument("--freeze", dest="fault_freeze", action="store_const", const=True, default=None,
+                       help="start frozen: alive but neither sending nor integrating")
+
+
+def faults_from_args(args, base: FaultSettings | None = None) -> FaultSettings:
+    """``base`` (default: no faults) with every fault flag that was given on the command line applied.
+
+    Raises ``ValueError`` naming the setting when a value is invalid (e.g. ``--loss-pct 120``).
+    """
+    changes: dict[str, Any] = {}
+    for name in [*_FAULT_FLAGS.values(), "estop", "freeze"]:
+        value = getattr(args, f"fault_{name}", None)
+        if value is not None:
+            changes[name] = value
+    return (base or FaultSettings()).updated(changes)

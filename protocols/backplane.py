@@ -152,6 +152,9 @@ class Keys:
     def fault(self, emulator: str) -> str:     # JSON fault-injection settings (partial updates)
         return f"{self.root}/{emulator}/fault"
 
+    def control(self, emulator: str) -> str:   # JSON operator commands, e.g. plant {"align": true}
+        return f"{self.root}/{emulator}/control"
+
     def alive(self, process: str) -> str:      # liveliness token
         return f"{self.root}/alive/{process}"
 
@@ -165,6 +168,9 @@ class Keys:
 
 
 # --- binary sample layouts -------------------------------------------------------------------------
+
+_ROS1_TYPES = {"q": "int64", "Q": "uint64", "d": "float64", "I": "uint32", "H": "uint16", "B": "uint8", "i": "int32"}
+
 
 @dataclass(frozen=True)
 class SampleLayout:
@@ -192,6 +198,11 @@ class SampleLayout:
         if len(data) != self._struct.size:
             raise ValueError(f"{self.name}: expected {self._struct.size} bytes, got {len(data)}")
         return self._struct.unpack(data)
+
+    def ros1msg_schema(self) -> str:
+        """The ROS 1 message definition of this layout: a ROS 1 message of fixed-size fields serialises
+        to exactly this packed little-endian struct, so MCAP readers (Foxglove) decode it as is."""
+        return "\n".join(f"{_ROS1_TYPES[c]} {n}" for n, c in self.fields) + "\n"
 
     def numpy_dtype(self):
         import numpy as np

@@ -1,0 +1,227 @@
+"""Every topic of an rcbench MCAP recording: name, schema, encodings, in one table (SPEC 7 "Recording").
+
+Encodings are ones Foxglove understands:
+
+* fixed-layout binary samples use ROS 1 (``message_encoding="ros1"``, schema encoding ``"ros1msg"``):
+  a ROS 1 message of only fixed-size fields serialises to exactly a packed little-endian struct, so
+  the same bytes are a :class:`~rcbench.protocols.backplane.SampleLayout` sample.  Readers decode a
+  whole topic in one ``np.frombuffer(b"".join(payloads), layout.numpy_dtype())``, and the emulators'
+  Zenoh telemetry is stored verbatim;
+* variable payloads (raw UDP datagrams, CAN frames) are ROS 1 too: a fixed prefix (``WIRE_PREFIX``)
+  followed by ``uint8[] data`` (uint32 length, then the bytes);
+* log lines are ``foxglove.Log`` (JSON); trial boundaries and status are JSON with a JSON schema.
+
+All timestamps are ``time.monotonic_ns()`` of the host (shared by every process on it); a message's
+MCAP ``log_time`` is the same ``t_ns`` (the harness's stamp, or the recorder's receive time for Zenoh
+telemetry, whose payload carries the publisher's own stamp).
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass
+
+from rcbench.protocols.backplane import (
+    CONTACT_FORCE, EE_POSITION, EMULATOR_NAMES, PLANT_TRUTH, TROLLEY_POSITION, WIRE_EVENT, SampleLayout,
+)
+
+#: Bumped when a topic's layout changes incompatibly (stored in the file's ``recording`` metadata).
+RECORDING_FORMAT_VERSION = "1"
+#: Attachment names: the suite TOML the verdicts come from, and the crane DBC.
+SUITE_ATTACHMENT = "suite.toml"
+DBC_ATTACHMENT = "crane.dbc"
+
+# --- harness-side layouts ----------------------------------------------------------------------------
+
+#: One control cycle: every decoded signal (SI units).  ``t_ns``: the cycle's wake time (monotonic);
+#: measured values: ``x_r_m`` (forward kinematics of the measured joints), ``v_xr_mps``, ``force_N``
+#: (the scheme's F: +x when the robot pushes along +x), ``x_c_m``/``v_c_mps`` (crane feedback);
+#: ``v_ac_sent_mps``: the crane command actually sent (after limits; the last one between CAN frames);
+#: ``crane_state``: one of :data:`CRANE_STATES`; ``crane_faults``: :data:`CRANE_FAULT_BITS`;
+#: ``supervisor``: 0 = running, anything else = the supervisor's stop code.
+CONTROL_CYCLE = SampleLayout("control_cycle", (
+    ("t_ns", "q"), ("cycle", "q"), ("trial_time_s", "d"), ("v_xd_mps", "d"), ("v_ar_mps", "d"),
+    ("v_cmd_mps", "d"), ("x_cmd_m", "d"), ("x_r_m", "d"), ("v_xr_mps", "d"), ("force_N", "d"),
+    ("force_filtered_N", "d"), ("v_ac_mps", "d"), ("v_ac_sent_mps", "d"), ("x_c_m", "d"), ("v_c_mps", "d"),
+    ("state_age_s", "d"), ("crane_state", "B"), ("crane_faults", "B"), ("supervisor", "B"),
+))
+#: Loop timing of one cycle: ``scheduled_ns`` the deadline, ``wake_ns`` the actual wake-up,
+#: ``compute_ns`` wake -> work done, ``overrun`` 1 if the cycle missed its next deadline.
+CONTROL_TIMING = SampleLayout("control_timing", (
+    ("cycle", "q"), ("scheduled_ns", "q"), ("wake_ns", "q"), ("compute_ns", "q"), ("overrun", "B"),
+))
+#: Fixed prefix of a harness wire record; ``ident``: UDP port (the peer's) or CAN arbitration id;
+#: ``digest``: :func:`rcbench.protocols.backplane.payload_digest` of ``data`` (UDP payload / CAN data
+#: bytes), the key that matches the emulator's receive stamp.  Followed by ``uint8[] data``.
+WIRE_PREFIX = SampleLayout("wire_record", (("t_ns", "q"), ("ident", "I"), ("digest", "Q")))
+
+#: crane_state values in CONTROL_CYCLE (SPEC 4.2 order); the crane client maps the DBC's state to these.
+CRANE_STATES = ("OFF", "READY", "REMOTE_ACTIVE", "STOPPING", "FAULT")
+#: crane_faults bits in CONTROL_CYCLE (SPEC 4.2 order); the crane client maps the DBC's bits to these.
+CRANE_FAULT_BITS = {"watchdog": 0x01, "crc": 0x02, "stale_counter": 0x04, "over_speed": 0x08,
+                    "limit_switch": 0x10, "estop": 0x20}
+
+# --- JSON schemas ------------------------------------------------------------------------------------
+
+FOXGLOVE_LOG_SCHEMA = {
+    "title": "foxglove.Log", "description": "A log message", "type": "object",
+    "properties": {
+        "timestamp": {"type": "object", "title": "time", "properties": {
+            "sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}},
+        "level": {"title": "foxglove.LogLevel", "type": "integer",
+                  "oneOf": [{"title": t, "const": i} for i, t in
+                            enumerate(("UNKNOWN", "DEBUG", "INFO", "WARNING", "ERROR", "FATAL"))]},
+        "message": {"type": "string"}, "name": {"type": "string"},
+        "file": {"type": "string"}, "line": {"type": "integer", "minimum": 0},
+    },
+}
+#: foxglove.LogLevel by name (as used by ``Recorder.event`` and the emulators' JSON events)
+LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "warn": 3, "error": 4, "fatal": 5}
+
+TRIAL_SCHEMA = {
+    "title": "rcbench.Trial", "type": "object",
+    "description": "Trial boundary: kind 'start' carries the trial spec, kind 'end' its outcome",
+    "properties": {"kind": {"type": "string", "enum": ["start", "end"]}, "t_ns": {"type": "integer"},
+                   "trial": {"type": "string"}, "spec": {"type": "object"}, "outcome": {"type": "object"}},
+}
+STATUS_SCHEMA = {"title": "rcbench.Status", "type": "object",
+                 "description": "An emulator's JSON status/fault record, stored as received"}
+
+
+# --- the topic table ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Topic:
+    """One MCAP channel.  ``layout``: the whole message is this fixed layout (bulk-decodable);
+    ``prefix``: the message starts with this fixed layout followed by ``uint8[] data``."""
+
+    name: str
+    schema_name: str
+    schema_encoding: str          # "ros1msg" | "jsonschema"
+    message_encoding: str         # "ros1" | "json"
+    schema_text: str
+    layout: SampleLayout | None = None
+    prefix: SampleLayout | None = None
+
+    @property
+    def schema_bytes(self) -> bytes:
+        return self.schema_text.encode()
+
+
+def _ros1(name: str, schema_name: str, layout: SampleLayout) -> Topic:
+    return Topic(name, schema_name, "ros1msg", "ros1", layout.ros1msg_schema(), layout=layout)
+
+
+def _wire(name: str) -> Topic:
+    return Topic(name, "rcbench/WireRecord", "ros1msg", "ros1", WIRE_PREFIX.ros1msg_schema() + "uint8[] data\n",
+                 prefix=WIRE_PREFIX)
+
+
+def _json(name: str, schema: dict) -> Topic:
+    return Topic(name, schema["title"], "jsonschema", "json", json.dumps(schema))
+
+
+RAW_TELEMETRY_SCHEMA = "string key\nuint8[] data\n"
+
+
+def _raw(name: str) -> Topic:
+    """A Zenoh sample of no known layout: its key expression and the payload bytes."""
+    return Topic(name, "rcbench/RawSample", "ros1msg", "ros1", RAW_TELEMETRY_SCHEMA)
+
+
+def _emulator_topics(emulator: str) -> list[Topic]:
+    base = f"/emulator/{emulator}"
+    return [
+        _ros1(f"{base}/wire_rx", "rcbench/WireEvent", WIRE_EVENT),
+        _ros1(f"{base}/wire_tx", "rcbench/WireEvent", WIRE_EVENT),
+        _raw(f"{base}/truth"),
+        _json(f"{base}/status", STATUS_SCHEMA),
+        _json(f"{base}/fault", STATUS_SCHEMA),
+        _json(f"{base}/control", STATUS_SCHEMA),
+        _json(f"{base}/events", FOXGLOVE_LOG_SCHEMA),
+    ]
+
+
+TOPICS: tuple[Topic, ...] = tuple([
+    _ros1("/control/cycle", "rcbench/ControlCycle", CONTROL_CYCLE),
+    _ros1("/control/timing", "rcbench/ControlTiming", CONTROL_TIMING),
+    _wire("/wire/udp/tx"), _wire("/wire/udp/rx"), _wire("/wire/can/tx"), _wire("/wire/can/rx"),
+    _json("/trial", TRIAL_SCHEMA),
+    _json("/events", FOXGLOVE_LOG_SCHEMA),
+    _ros1("/plant/truth", "rcbench/PlantTruth", PLANT_TRUTH),
+    _ros1("/plant/contact_force", "rcbench/ContactForce", CONTACT_FORCE),
+    _ros1("/emulator/iiwa/ee_position", "rcbench/EePosition", EE_POSITION),
+    _ros1("/emulator/crane/trolley_position", "rcbench/TrolleyPosition", TROLLEY_POSITION),
+    *[t for name in EMULATOR_NAMES for t in _emulator_topics(name)],
+    _raw("/zenoh/other"),
+])
+TOPIC_BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
+#: Small integer id of each topic on the recorder's pipe (index in TOPICS).
+TOPIC_ID: dict[str, int] = {t.name: i for i, t in enumerate(TOPICS)}
+#: Topics recorded from the harness itself (registered in the file before any message).
+HARNESS_TOPICS = ("/control/cycle", "/control/timing", "/wire/udp/tx", "/wire/udp/rx", "/wire/can/tx",
+                  "/wire/can/rx", "/trial", "/events")
+
+
+def topic_for_key(bench: str, key: str) -> str:
+    """The recording topic of a Zenoh sample on ``key`` (under ``rcbench/<bench>/``)."""
+    prefix = f"rcbench/{bench}/"
+    rest = key[len(prefix):] if key.startswith(prefix) else None
+    special = {"plant/truth": "/plant/truth", "plant/contact_force": "/plant/contact_force",
+               "iiwa/ee_position": "/emulator/iiwa/ee_position",
+               "crane/trolley_position": "/emulator/crane/trolley_position"}
+    if rest is None:
+        return "/zenoh/other"
+    if rest in special:
+        return special[rest]
+    parts = rest.split("/")
+    if len(parts) >= 2 and parts[0] in EMULATOR_NAMES:
+        suffix = "_".join(parts[1:])           # wire/rx -> wire_rx
+        name = f"/emulator/{parts[0]}/{suffix}"
+        if name in TOPIC_BY_NAME:
+            return name
+    return "/zenoh/other"
+
+
+# --- encoders (used by the recorder, and by tests/benchmarks that build recordings) -------------------
+
+_U32 = struct.Struct("<I")
+
+
+def encode_wire(t_ns: int, ident: int, digest: int, data: bytes) -> bytes:
+    """A ``rcbench/WireRecord`` message."""
+    return WIRE_PREFIX.pack(t_ns, ident, digest) + _U32.pack(len(data)) + data
+
+
+def encode_raw(key: str, data: bytes) -> bytes:
+    """A ``rcbench/RawSample`` message (ROS 1 string = uint32 length + bytes)."""
+    k = key.encode()
+    return _U32.pack(len(k)) + k + _U32.pack(len(data)) + data
+
+
+def foxglove_log(t_ns: int, level: int | str, message: str, name: str, file: str = "", line: int = 0) -> bytes:
+    """A ``foxglove.Log`` JSON message; ``t_ns`` becomes {sec, nsec}."""
+    if isinstance(level, str):
+        level = LOG_LEVELS.get(level.lower(), 0)
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    return json.dumps({"timestamp": {"sec": sec, "nsec": nsec}, "level": int(level), "message": message,
+                       "name": name, "file": file, "line": int(line)}, default=str).encode()
+
+
+def emulator_event_to_log(payload: bytes, emulator: str, receive_ns: int) -> bytes:
+    """Turn an emulator's JSON event (``{"t_ns", "level", "emulator", "message", ...}``, see
+    ``emulators/base.py``) into a ``foxglove.Log``; extra fields go into the message as JSON."""
+    try:
+        body = json.loads(payload)
+        if not isinstance(body, dict):
+            raise ValueError("not an object")
+    except ValueError:
+        return foxglove_log(receive_ns, "warning", f"undecodable event: {payload[:200]!r}", emulator)
+    t_ns = body.pop("t_ns", receive_ns)
+    level = body.pop("level", "info")
+    name = str(body.pop("emulator", emulator))
+    message = str(body.pop("message", ""))
+    if body:
+        message = f"{message} {json.dumps(body, default=str, sort_keys=True)}"
+    return foxglove_log(t_ns if isinstance(t_ns, int) else receive_ns, level, message, name)

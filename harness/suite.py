@@ -1,0 +1,380 @@
+"""The acceptance trial suite: parameters, trials and per-trial criteria, loaded from TOML (SPEC 7).
+
+The shipped suite is ``harness/suites/paper_experiment.toml`` (the paper's section IV-B experiment).
+Every limit is a table ``{ max = ..., source = "..." }`` (or ``min``, or both) so that every verdict can
+name its limit and where the limit comes from.  A top-level ``[criteria]`` table holds defaults that
+each ``[[trial]]`` may override in its own ``[trial.criteria]``.
+
+Errors are :class:`SuiteError` (a ``ValueError``) naming the key path and the problem, e.g.
+``trial[1].criteria.peak_force_N.max: expected a number > 0, got 'abc'``; unknown keys are rejected.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from rcbench.controllers.admittance import AdmittanceParams
+from rcbench.controllers.simulation import SchemeParams
+from rcbench.controllers.trajectory import Trapezoid
+
+SHIPPED_SUITE = "paper_experiment.toml"
+
+
+class SuiteError(ValueError):
+    """A suite or bench file that cannot be used; the message names the key and the problem."""
+
+
+#: Every criterion the analysis computes: name -> (unit, one-line meaning).
+CRITERIA: dict[str, tuple[str, str]] = {
+    "velocity_error_rms_mps": ("m/s", "RMS of measured v_xr - model v_xr over the motion window"),
+    "peak_force_N": ("N", "peak measured contact force F"),
+    "force_error_rms_N": ("N", "RMS of measured F - model F over the whole trial"),
+    "final_gap_m": ("m", "|x_r - x_c| at the end, relative to its value at rest before the motion"),
+    "residual_sway_deg": ("deg", "sway oscillation about its trend over the last sway_window_s"),
+    "watchdog_trips": ("count", "rising edges of the crane's watchdog fault"),
+    "contact_losses": ("count", "F below contact_threshold_N while v_xd > contact_speed_fraction of peak"),
+    "loop_overruns": ("count", "control cycles that missed their next deadline"),
+    "wake_error_p99_ms": ("ms", "p99 of control-loop wake time - scheduled time"),
+    "udp_latency_p99_ms": ("ms", "p99 one-way UDP latency harness send -> iiwa receive"),
+    "can_latency_p99_ms": ("ms", "p99 one-way CAN latency harness send -> crane receive"),
+    "state_jitter_p99_ms": ("ms", "p99 of |state inter-arrival - median inter-arrival|"),
+    "force_to_crane_p99_ms": ("ms", "p99 cycle wake (force read) -> crane receives the CAN command"),
+    "supervisor_stops": ("count", "safety-supervisor stops of the trial"),
+}
+
+
+@dataclass(frozen=True)
+class Limit:
+    """An acceptance bound on one measured value: ``min <= measured <= max`` (either may be absent)."""
+
+    max: float | None = None
+    min: float | None = None
+    source: str = ""
+
+    def check(self, measured: float) -> bool:
+        if measured is None or not math.isfinite(measured):
+            return False
+        return (self.max is None or measured <= self.max) and (self.min is None or measured >= self.min)
+
+    @property
+    def comparator(self) -> str:
+        if self.min is not None and self.max is not None:
+            return "in"
+        return "<=" if self.max is not None else ">="
+
+    def describe(self) -> str:
+        if self.min is not None and self.max is not None:
+            return f"[{self.min:g}, {self.max:g}]"
+        return f"{self.comparator} {self.max if self.max is not None else self.min:g}"
+
+
+@dataclass(frozen=True)
+class SupervisorLimits:
+    """What the harness's safety supervisor enforces before anything is sent (SPEC 9)."""
+
+    max_force_N: float
+    max_robot_speed_mps: float
+    max_crane_speed_mps: float
+    x_min_m: float
+    x_max_m: float
+    state_timeout_periods: int
+    crane_status_timeout_s: float
+    settle_s: float                  # hold time after each trial before the next one
+
+
+@dataclass(frozen=True)
+class Environment:
+    mass_kg: float
+    rope_m: float
+    K_e: float                       # N/m, design stiffness (the slope of F_h(L))
+
+
+@dataclass(frozen=True)
+class AnalysisSettings:
+    contact_threshold_N: float = 1.0
+    contact_speed_fraction: float = 0.1
+    sway_window_s: float = 2.0
+    latency_match_window_s: float = 0.1   # a receive stamp further than this from its send is no match
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    name: str
+    description: str
+    trapezoid: Trapezoid
+    criteria: dict[str, Limit]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "description": self.description, "trapezoid": asdict(self.trapezoid),
+                "criteria": {k: asdict(v) for k, v in self.criteria.items()}}
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    description: str
+    period_s: float
+    robot: AdmittanceParams
+    crane: AdmittanceParams
+    environment: Environment
+    tau_r_s: float
+    tau_c_s: float
+    crane_command_period_s: float
+    start_x_m: float
+    supervisor: SupervisorLimits
+    analysis: AnalysisSettings
+    trials: tuple[TrialSpec, ...]
+    source_text: str = field(default="", repr=False, compare=False)   # the TOML it came from
+
+    @property
+    def scheme(self) -> SchemeParams:
+        """The design model of the suite (what measurements are compared against)."""
+        return SchemeParams(self.robot, self.crane, self.environment.K_e, self.tau_r_s, self.tau_c_s)
+
+    def trial(self, name: str) -> TrialSpec:
+        for t in self.trials:
+            if t.name == name:
+                return t
+        raise KeyError(f"suite {self.name!r} has no trial {name!r}; trials: {[t.name for t in self.trials]}")
+
+
+# --- validation helpers ------------------------------------------------------------------------------
+
+def _table(data: Any, path: str) -> dict:
+    if not isinstance(data, dict):
+        raise SuiteError(f"{path}: expected a table, got {data!r}")
+    return data
+
+
+def _no_unknown(data: dict, allowed: set[str] | dict, path: str) -> None:
+    unknown = sorted(set(data) - set(allowed))
+    if unknown:
+        where = f"{path}." if path else ""
+        raise SuiteError(f"{where}{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _number(data: dict, key: str, path: str, *, default: Any = ..., positive: bool = False,
+            nonnegative: bool = False) -> float:
+    full = f"{path}.{key}" if path else key
+    if key not in data:
+        if default is ...:
+            raise SuiteError(f"{full}: missing")
+        return default
+    value = data[key]
+    cond = " > 0" if positive else " >= 0" if nonnegative else ""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or (positive and value <= 0) or (nonnegative and value < 0):
+        raise SuiteError(f"{full}: expected a number{cond}, got {value!r}")
+    return float(value)
+
+
+def _int(data: dict, key: str, path: str, *, minimum: int = 1) -> int:
+    full = f"{path}.{key}" if path else key
+    if key not in data:
+        raise SuiteError(f"{full}: missing")
+    value = data[key]
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise SuiteError(f"{full}: expected an integer >= {minimum}, got {value!r}")
+    return value
+
+
+def _string(data: dict, key: str, path: str, *, default: Any = ...) -> str:
+    full = f"{path}.{key}" if path else key
+    if key not in data:
+        if default is ...:
+            raise SuiteError(f"{full}: missing")
+        return default
+    value = data[key]
+    if not isinstance(value, str) or (default is ... and not value.strip()):
+        raise SuiteError(f"{full}: expected a non-empty string, got {value!r}")
+    return value
+
+
+def _admittance(data: Any, path: str) -> AdmittanceParams:
+    t = _table(data, path)
+    _no_unknown(t, {"M", "B", "K"}, path)
+    return AdmittanceParams(_number(t, "M", path, positive=True), _number(t, "B", path, nonnegative=True),
+                            _number(t, "K", path, positive=True))
+
+
+def _limit(data: Any, path: str) -> Limit:
+    t = _table(data, path)
+    _no_unknown(t, {"max", "min", "source"}, path)
+    lo = _number(t, "min", path, default=None, nonnegative=True)
+    hi = _number(t, "max", path, default=None, nonnegative=True)
+    if lo is None and hi is None:
+        raise SuiteError(f"{path}: needs max or min")
+    if lo is not None and hi is not None and lo > hi:
+        raise SuiteError(f"{path}: min ({lo:g}) > max ({hi:g})")
+    return Limit(max=hi, min=lo, source=_string(t, "source", path))
+
+
+def _criteria(data: Any, path: str) -> dict[str, Limit]:
+    t = _table(data, path)
+    _no_unknown(t, CRITERIA, path)
+    return {name: _limit(value, f"{path}.{name}") for name, value in t.items()}
+
+
+def _trial(data: Any, path: str, defaults: dict[str, Limit]) -> TrialSpec:
+    t = _table(data, path)
+    keys = {"name", "description", "v_peak_mps", "rest_s", "ramp_up_s", "cruise_s", "ramp_down_s",
+            "duration_s", "criteria"}
+    _no_unknown(t, keys, path)
+    v_peak = _number(t, "v_peak_mps", path, positive=True)
+    parts = {k: _number(t, k, path, nonnegative=True) for k in ("rest_s", "ramp_up_s", "cruise_s", "ramp_down_s")}
+    duration = _number(t, "duration_s", path, positive=True)
+    try:
+        trapezoid = Trapezoid(v_peak, duration_s=duration, **parts)
+    except ValueError as exc:
+        raise SuiteError(f"{path}: {exc}") from None
+    criteria = dict(defaults)
+    criteria.update(_criteria(t.get("criteria", {}), f"{path}.criteria"))
+    return TrialSpec(_string(t, "name", path), _string(t, "description", path, default=""), trapezoid, criteria)
+
+
+def parse_suite(text: str, origin: str = "<suite>") -> Suite:
+    """Parse and validate a suite TOML document."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SuiteError(f"{origin}: not valid TOML: {exc}") from None
+    top = {"name", "description", "period_s", "crane_command_period_s", "start_x_m", "robot", "crane",
+           "environment", "design", "supervisor", "analysis", "criteria", "trial"}
+    _no_unknown(data, top, "")
+    env_t = _table(data.get("environment"), "environment") if "environment" in data else None
+    if env_t is None:
+        raise SuiteError("environment: missing")
+    _no_unknown(env_t, {"mass_kg", "rope_m", "K_e"}, "environment")
+    env = Environment(_number(env_t, "mass_kg", "environment", positive=True),
+                      _number(env_t, "rope_m", "environment", positive=True),
+                      _number(env_t, "K_e", "environment", positive=True))
+    design = _table(data.get("design", {}), "design")
+    _no_unknown(design, {"tau_r_s", "tau_c_s"}, "design")
+    sup_t = _table(data.get("supervisor"), "supervisor") if "supervisor" in data else None
+    if sup_t is None:
+        raise SuiteError("supervisor: missing")
+    sup_keys = {"max_force_N", "max_robot_speed_mps", "max_crane_speed_mps", "x_min_m", "x_max_m",
+                "state_timeout_periods", "crane_status_timeout_s", "settle_s"}
+    _no_unknown(sup_t, sup_keys, "supervisor")
+    supervisor = SupervisorLimits(
+        max_force_N=_number(sup_t, "max_force_N", "supervisor", positive=True),
+        max_robot_speed_mps=_number(sup_t, "max_robot_speed_mps", "supervisor", positive=True),
+        max_crane_speed_mps=_number(sup_t, "max_crane_speed_mps", "supervisor", positive=True),
+        x_min_m=_number(sup_t, "x_min_m", "supervisor"),
+        x_max_m=_number(sup_t, "x_max_m", "supervisor"),
+        state_timeout_periods=_int(sup_t, "state_timeout_periods", "supervisor"),
+        crane_status_timeout_s=_number(sup_t, "crane_status_timeout_s", "supervisor", positive=True),
+        settle_s=_number(sup_t, "settle_s", "supervisor", nonnegative=True),
+    )
+    if supervisor.x_min_m >= supervisor.x_max_m:
+        raise SuiteError(f"supervisor.x_min_m: must be < x_max_m ({supervisor.x_min_m:g} >= {supervisor.x_max_m:g})")
+    an_t = _table(data.get("analysis", {}), "analysis")
+    _no_unknown(an_t, {"contact_threshold_N", "contact_speed_fraction", "sway_window_s",
+                       "latency_match_window_s"}, "analysis")
+    d = AnalysisSettings()
+    analysis = AnalysisSettings(
+        _number(an_t, "contact_threshold_N", "analysis", default=d.contact_threshold_N, positive=True),
+        _number(an_t, "contact_speed_fraction", "analysis", default=d.contact_speed_fraction, positive=True),
+        _number(an_t, "sway_window_s", "analysis", default=d.sway_window_s, positive=True),
+        _number(an_t, "latency_match_window_s", "analysis", default=d.latency_match_window_s, positive=True),
+    )
+    defaults = _criteria(data.get("criteria", {}), "criteria")
+    trials_raw = data.get("trial")
+    if not isinstance(trials_raw, list) or not trials_raw:
+        raise SuiteError("trial: expected at least one [[trial]] table")
+    trials = tuple(_trial(t, f"trial[{i}]", defaults) for i, t in enumerate(trials_raw))
+    names = [t.name for t in trials]
+    if len(set(names)) != len(names):
+        raise SuiteError(f"trial: names must be unique, got {names}")
+    start_x = _number(data, "start_x_m", "")
+    if not (supervisor.x_min_m <= start_x <= supervisor.x_max_m):
+        raise SuiteError(f"start_x_m: {start_x:g} outside the supervisor's travel window "
+                         f"[{supervisor.x_min_m:g}, {supervisor.x_max_m:g}]")
+    try:
+        return Suite(
+            name=_string(data, "name", ""), description=_string(data, "description", "", default=""),
+            period_s=_number(data, "period_s", "", default=0.004, positive=True),
+            robot=_admittance(data.get("robot"), "robot") if "robot" in data else _missing("robot"),
+            crane=_admittance(data.get("crane"), "crane") if "crane" in data else _missing("crane"),
+            environment=env,
+            tau_r_s=_number(design, "tau_r_s", "design", default=0.02, positive=True),
+            tau_c_s=_number(design, "tau_c_s", "design", default=0.1, positive=True),
+            crane_command_period_s=_number(data, "crane_command_period_s", "", default=0.010, positive=True),
+            start_x_m=start_x, supervisor=supervisor, analysis=analysis, trials=trials, source_text=text,
+        )
+    except SuiteError:
+        raise
+    except ValueError as exc:          # e.g. AdmittanceParams' own checks
+        raise SuiteError(str(exc)) from None
+
+
+def _missing(key: str):
+    raise SuiteError(f"{key}: missing")
+
+
+def load_suite(path: str | Path | None = None) -> Suite:
+    """Load a suite TOML; ``None`` = the shipped paper-experiment suite."""
+    if path is None:
+        text = resources.files("rcbench.harness").joinpath("suites", SHIPPED_SUITE).read_text(encoding="utf-8")
+        return parse_suite(text, SHIPPED_SUITE)
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"suite file not found: {p}")
+    return parse_suite(p.read_text(encoding="utf-8"), str(p))
+
+
+# --- real-hardware bench file ------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Where the real devices are (``harness/benches/example_real.toml``)."""
+
+    robot_ip: str
+    robot_port: int
+    pc_ip: str
+    pc_port: int
+    crane_channel: str               # python-can channel spec, e.g. "socketcan:can0"
+    rated_speed_mps: dict[str, float]  # per crane axis: bridge, trolley, hoist
+
+
+def load_bench(path: str | Path) -> BenchConfig:
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"bench file not found: {p}")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise SuiteError(f"{p}: not valid TOML: {exc}") from None
+    _no_unknown(data, {"robot", "pc", "crane"}, "")
+    robot = _table(data.get("robot", {}), "robot")
+    pc = _table(data.get("pc", {}), "pc")
+    crane = _table(data.get("crane", {}), "crane")
+    _no_unknown(robot, {"ip", "port"}, "robot")
+    _no_unknown(pc, {"ip", "port"}, "pc")
+    _no_unknown(crane, {"channel", "rated_speed_mps"}, "crane")
+
+    def ip(t: dict, path: str) -> str:
+        value = _string(t, "ip", path)
+        try:
+            ipaddress.ip_address(value)
+        except ValueError:
+            raise SuiteError(f"{path}.ip: expected an IP address, got {value!r}") from None
+        return value
+
+    def port(t: dict, path: str) -> int:
+        value = _int(t, "port", path, minimum=1)
+        if value > 65535:
+            raise SuiteError(f"{path}.port: expected 1..65535, got {value}")
+        return value
+
+    speeds_t = _table(crane.get("rated_speed_mps", {}), "crane.rated_speed_mps")
+    _no_unknown(speeds_t, {"bridge", "trolley", "hoist"}, "crane.rated_speed_mps")
+    speeds = {k: _number(speeds_t, k, "crane.rated_speed_mps", positive=True) for k in ("bridge", "trolley", "hoist")}
+    return BenchConfig(ip(robot, "robot"), port(robot, "robot"), ip(pc, "pc"), port(pc, "pc"),
+                       _string(crane, "channel", "crane"), speeds)
