@@ -194,6 +194,29 @@ def _zyz(r: np.ndarray, sign: float, seed_first: float) -> tuple[float, float, f
     return a, b, c
 
 
+def _reference_elbow_direction(v: np.ndarray, q4: float, q1_fallback: float) -> np.ndarray:
+    """Unit upper-arm direction of the arm-angle-0 elbow (q3 = 0) for shoulder->wrist vector ``v``."""
+    r_horizontal = math.hypot(v[0], v[1])
+    q1_ref = math.atan2(v[1], v[0]) if r_horizontal > 1e-9 else q1_fallback
+    phi = math.atan2(r_horizontal, v[2])
+    q2_ref = phi - math.atan2(L_FOREARM_M * math.sin(-q4), L_UPPER_ARM_M + L_FOREARM_M * math.cos(q4))
+    return rot_z(q1_ref) @ rot_y(q2_ref) @ _EZ
+
+
+def arm_angle(q: Sequence[float]) -> float:
+    """The arm angle psi (rad) of configuration ``q``: what :func:`inverse` needs as ``elbow`` to return it."""
+    q = _check_q(q)
+    _, points, _, _ = _joint_frames(q)
+    shoulder, elbow, wrist = points[1], points[3], points[5]
+    v = wrist - shoulder
+    u = v / np.linalg.norm(v)
+    reference = _reference_elbow_direction(v, float(q[3]), float(q[0]))
+    actual = (elbow - shoulder) / L_UPPER_ARM_M
+    ref_perp = reference - (reference @ u) * u
+    act_perp = actual - (actual @ u) * u
+    return math.atan2(float(np.cross(ref_perp, act_perp) @ u), float(ref_perp @ act_perp))
+
+
 def inverse_all(position_m: Sequence[float], rotation: np.ndarray, elbow: float = 0.0,
                 q_seed: Sequence[float] | None = None) -> list[np.ndarray]:
     """Every branch solution (within joint limits) of the pose at arm angle ``elbow`` (rad)."""
@@ -221,11 +244,12 @@ def inverse_all(position_m: Sequence[float], rotation: np.ndarray, elbow: float 
     # base rotation of the reference plane; on the base axis (wrist straight above the shoulder) any
     # plane will do: take the seed's
     q1_ref = math.atan2(v[1], v[0]) if r_horizontal > 1e-9 else float(seed[0])
+    phi = math.atan2(r_horizontal, v[2])
     solutions: list[np.ndarray] = []
     for elbow_sign in (-1.0, 1.0):
         q4 = elbow_sign * q4_abs
         # reference plane, q3 = 0: wrist = L1 (sin q2, cos q2) + L2 (sin(q2-q4), cos(q2-q4)) in the plane
-        phi = math.atan2(r_horizontal, v[2])
+        # (the same construction as _reference_elbow_direction)
         q2_ref = phi - math.atan2(L_FOREARM_M * math.sin(-q4), L_UPPER_ARM_M + L_FOREARM_M * math.cos(q4))
         r03 = r_psi @ rot_z(q1_ref) @ rot_y(q2_ref)
         r34 = rot_y(-q4)

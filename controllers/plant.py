@@ -369,8 +369,8 @@ class DynamicPendulum:
         force = p.contact_stiffness_N_per_m * delta + p.contact_damping_Ns_per_m * (ee_v - v_p)
         if p.contact == "grip":
             return force, True
-        if delta <= 0.0:
-            return 0.0, False
+        if delta < 0.0:
+            return 0.0, False   # touching (δ = 0, e.g. just aligned) still counts as contact
         return max(0.0, force), True   # a pushing contact never pulls, even while separating fast
 
     def _alpha(self, theta: float, omega: float, ee_x: float, ee_v: float, xc: float, vc: float,

@@ -4,7 +4,8 @@ What it does, as the robot application would:
 
 * binds the robot address (default ``127.0.0.1:30002``), starts at :data:`HOME_POSE` and streams a
   216-byte state datagram to the PC address (default ``127.0.0.1:30008``) every state period
-  (profile ``stock``: sleeps 36 ms after each datagram, like the published application; ``fast``: 4 ms);
+  (profile ``stock``: sleeps 36 ms after each datagram, like the published application, so the period
+  is 36 ms plus up to a tick; ``fast``: a fixed 4 ms rate, a modified application);
 * servos the flange towards the latest VALID command: a first-order lag (DirectServo tau = 20 ms,
   SmartServo 2.5 ms: half the minimum trajectory execution time, the first-order lag with the same mean
   delay) with Cartesian speed and acceleration limits (and braking so that the acceleration limit never
@@ -188,7 +189,7 @@ class CartesianServo:
     """First-order lag of the flange towards a target pose, with speed/acceleration limits.
 
     Position: v_des = e·(1 − exp(−dt/tau))/dt (the exact first-order step), capped at ``max_speed`` and
-    at the braking speed sqrt(2·a_max·|e|), then the change of velocity capped at ``a_max·dt``.
+    at the braking speed (≈ sqrt(2·a_max·|e|), exact for steps of dt), then the change of velocity capped at ``a_max·dt``.
     Orientation: the same lag on the rotation vector of the error, capped at ``max_angular_speed``.
     """
 
@@ -221,7 +222,10 @@ class CartesianServo:
         distance = float(np.linalg.norm(error))
         v_des = error * gain
         speed = float(np.linalg.norm(v_des))
-        cap = min(self.max_speed_mps, math.sqrt(2.0 * self.max_accel_mps2 * distance))
+        # the highest speed from which braking at a_max (per step of dt) stops within ``distance``
+        a_dt = self.max_accel_mps2 * dt_s
+        braking = a_dt * (math.sqrt(0.25 + 2.0 * distance / (a_dt * dt_s)) - 0.5)
+        cap = min(self.max_speed_mps, braking)
         if speed > cap:
             v_des *= cap / speed
         dv = v_des - self.velocity_mps
@@ -275,6 +279,8 @@ class IiwaEmulator(Emulator):
         super().__init__(backplane, faults=config.faults, tick_s=config.tick_s, seed=config.seed)
         self.config = config
         self.state_period_s = config.resolved_state_period_s
+        self._state_period_ns = int(round(self.state_period_s * 1e9))
+        self._half_tick_ns = int(config.tick_s * 1e9) // 2
         self.noise_rng = np.random.default_rng(config.seed)
         self.bias_Nm = config.bias_vector_Nm()
         home_p = np.array(HOME_POSE.position_m)
@@ -309,6 +315,8 @@ class IiwaEmulator(Emulator):
         import zenoh
 
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # room for a burst of commands between two ticks (the kernel caps it at net.core.rmem_max)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         try:
             sock.bind((self.config.bind, self.config.command_port))
         except OSError as exc:
@@ -353,9 +361,16 @@ class IiwaEmulator(Emulator):
         self._ee_pub.put(EE_POSITION.pack(now_ns, float(p[0]), float(p[1]), float(p[2])))
         self._publish_truth(now_ns)
 
-        if now_ns >= self.next_state_ns:
-            # the stock application sleeps a fixed time after each datagram (no absolute schedule)
-            self.next_state_ns = now_ns + int(self.state_period_s * 1e9)
+        # half a tick of tolerance: the tick nearest the deadline sends (not the one after it)
+        if now_ns >= self.next_state_ns - self._half_tick_ns:
+            if self.config.profile == "stock":
+                # the published application sleeps a fixed time after each datagram
+                self.next_state_ns = now_ns + self._state_period_ns
+            else:
+                # the modified ("fast") application keeps a fixed rate
+                self.next_state_ns += self._state_period_ns
+                if now_ns - self.next_state_ns > 10 * self._state_period_ns:
+                    self.next_state_ns = now_ns + self._state_period_ns   # far behind: resync
             self._queue_state(now_ns)
         for payload in self.tx_faults.due(now_ns):
             self._send(payload)

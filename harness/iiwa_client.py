@@ -64,6 +64,8 @@ class IiwaClient:
         self.robot = (robot_ip, int(robot_port))
         self.bind_address = (bind[0], int(bind[1]))
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # a control-loop hiccup must not overflow the buffer (kernel caps it at net.core.rmem_max)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         try:
             self.sock.bind(self.bind_address)
         except OSError as exc:

@@ -303,15 +303,9 @@ class FeedbackFrame:
     trolley_mm: float | None = None
     hoist_mm: float | None = None
 
-    def merged_into(self, previous: CranePosition | None) -> CranePosition | None:
-        """The position after this frame, given the previous one (``None`` until every axis is known)."""
-        values = {axis: getattr(self, f"{axis}_mm") for axis in AXES}
-        for axis in AXES:
-            if values[axis] is None:
-                if previous is None:
-                    return None
-                values[axis] = getattr(previous, f"{axis}_mm")
-        return CranePosition(values["bridge"], values["trolley"], values["hoist"], self.counter)
+    def axes_mm(self) -> dict[str, float]:
+        """The axes this frame carries, axis -> mm."""
+        return {axis: getattr(self, f"{axis}_mm") for axis in AXES if getattr(self, f"{axis}_mm") is not None}
 
 
 # --- encode / decode -----------------------------------------------------------------------------

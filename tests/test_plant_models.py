@@ -219,16 +219,13 @@ def test_trolley_acceleration_makes_the_payload_sway_back():
     assert other.theta_rad == pytest.approx(expected, rel=1e-3)
 
 
-def test_payload_moves_with_a_trolley_at_constant_speed_without_force():
+def test_payload_rides_along_with_robot_and_trolley_at_constant_speed():
     pendulum = DynamicPendulum(PendulumParams(mass_kg=10.0, rope_m=0.5))
-    pendulum.align(0.0, 0.0)
-    pendulum.step(DT, 0.0, 0.0)
     v = 0.1
-    # robot and trolley move together at constant speed after align with matching velocity history
-    pendulum.align(0.0, 0.0)
     for i in range(1, 3001):
         pendulum.step(DT, v * i * DT, v * i * DT, trolley_accel_mps2=0.0)
     assert pendulum.payload_x_m == pytest.approx(0.3, abs=1e-3)
+    assert abs(pendulum.force_N) < 0.5
 
 
 def test_late_tick_is_sub_stepped():

@@ -1,0 +1,667 @@
+"""Crane PLC emulator (SPEC 4.2, 5): the CAN velocity interface of ``crane.dbc``, state machine,
+watchdog and drive model, on any python-can channel (default udp_multicast, hop limit 0).
+
+What it does each 1 ms tick:
+
+1. drains the bus without blocking; its own echoed frames (status/feedback ids) are dropped, every
+   other frame passes the receive-side wire faults and is judged: a command is *valid* only with
+   DLC 8, a good CRC and an advanced alive counter; everything is counted and published as a
+   WIRE_EVENT on ``Keys.wire_rx("crane")`` (verdicts: :class:`rcbench.protocols.crane.WireVerdict`);
+2. supervises: OFF -> READY after ``boot_s``; a valid command with Enable -> REMOTE_ACTIVE; Enable
+   low -> STOPPING -> READY at standstill; no valid command for ``watchdog_periods`` command periods
+   while REMOTE_ACTIVE -> latch WATCHDOG; the ``estop`` fault -> latch ESTOP.  A latched fault
+   makes every axis ramp to zero at its deceleration limit (STOPPING, then FAULT at standstill);
+   clearing needs Enable low, then high (and the e-stop released), which resumes REMOTE_ACTIVE;
+3. integrates the drive model per axis: requests clamped to +-100 % of rated speed (flagged),
+   a ramp generator at the acceleration/deceleration limits, a first-order velocity lag tau_c,
+   the position integral; travel limit switches stop motion into the limit;
+4. sends CraneStatus and the two position frames every 20 ms (through the send-side wire faults),
+   each published on ``Keys.wire_tx("crane")``;
+5. publishes the trolley position (TROLLEY_POSITION: x = trolley, y = bridge, z = hoist, metres,
+   world frame) and its truth (CRANE_TRUTH) on the backplane.
+
+The e-stop bit is a report only: this emulator, like the interface it models, is **not a safety
+function**.
+
+Receive stamps (``t_ns`` of wire_rx events, and the watchdog's time base) are the kernel's socket
+receive time converted to CLOCK_MONOTONIC, as a CAN controller's hardware timestamp would be, so the
+one-way latency a harness computes from them does not include this loop's 1 ms polling delay.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+import time
+import tomllib
+from dataclasses import asdict, dataclass, field, fields, replace
+from importlib.resources import files
+from pathlib import Path
+from typing import Any
+
+from rcbench.emulators.base import Emulator
+from rcbench.emulators.faults import FaultSettings, WireFaults, add_fault_arguments, faults_from_args
+from rcbench.protocols import crane as proto
+from rcbench.protocols.backplane import (DEFAULT_BASE_PORT, DEFAULT_BENCH, TROLLEY_POSITION, WIRE_EVENT,
+                                         BackplaneConfig, payload_digest)
+from rcbench.protocols.canbus import DEFAULT_CHANNEL_SPEC, SPEC_HELP, open_bus, parse_channel_spec
+from rcbench.protocols.crane import (AXES, CraneCommand, CraneFrameError, CranePosition, CraneState, CraneStatus,
+                                     FaultBits, LimitBits, WireVerdict)
+
+CONFIG_RESOURCE = "crane.toml"
+#: Below this speed with a zero ramp setpoint an axis is at standstill (its brake closes).
+STANDSTILL_MPS = 1e-3
+#: A tick later than this is not integrated as one step (e.g. after ``freeze``): the gap is skipped.
+MAX_STEP_S = 0.05
+#: Frames handled per tick at most, so a flood cannot starve the loop (the rest waits in the socket).
+MAX_RX_PER_TICK = 500
+#: Rejected-frame events are rate-limited per verdict (the counters count every one).
+REJECT_EVENT_INTERVAL_NS = 1_000_000_000
+#: axis -> world coordinate it moves along
+AXIS_WORLD = {"trolley": "x", "bridge": "y", "hoist": "z"}
+
+_REASON_VERDICT = {"length": WireVerdict.LENGTH, "crc": WireVerdict.CRC}
+
+
+# --- configuration ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class AxisConfig:
+    rated_speed_mps: float
+    accel_mps2: float
+    decel_mps2: float
+    tau_c_s: float
+    min_m: float
+    max_m: float
+
+    def validate(self, where: str) -> None:
+        for name in ("rated_speed_mps", "accel_mps2", "decel_mps2", "tau_c_s"):
+            _positive(f"{where}.{name}", getattr(self, name))
+        for name in ("min_m", "max_m"):
+            value = getattr(self, name)
+            _finite(f"{where}.{name}", value)
+            if abs(value) > proto.POSITION_LIMIT_M:
+                raise ValueError(f"{where}.{name} = {value} m is outside the position signal's range "
+                                 f"+-{proto.POSITION_LIMIT_M:.3f} m")
+        if self.min_m >= self.max_m:
+            raise ValueError(f"{where}: min_m ({self.min_m}) must be below max_m ({self.max_m})")
+
+
+def _default_axes() -> dict[str, AxisConfig]:
+    rated = proto.DEFAULT_RATED_SPEEDS
+    return {
+        "bridge": AxisConfig(rated.bridge, 0.5, 0.5, 0.1, -10.0, 10.0),
+        "trolley": AxisConfig(rated.trolley, 0.5, 0.5, 0.1, -5.0, 5.0),
+        "hoist": AxisConfig(rated.hoist, 0.3, 0.3, 0.1, 0.3, 4.0),
+    }
+
+
+@dataclass(frozen=True)
+class CraneConfig:
+    """Emulator settings; the TOML layout is ``[plc]``, ``[initial_position_m]``, ``[axes.<axis>]``."""
+
+    channel: str = DEFAULT_CHANNEL_SPEC
+    command_period_s: float = proto.COMMAND_PERIOD_S
+    watchdog_periods: int = 3
+    status_period_s: float = proto.STATUS_PERIOD_S
+    feedback_period_s: float = proto.POSITION_PERIOD_S
+    boot_s: float = 0.2
+    tick_s: float = 0.001
+    initial_position_m: dict[str, float] = field(default_factory=lambda: {"x": 0.57587, "y": 0.0, "z": 1.5})
+    axes: dict[str, AxisConfig] = field(default_factory=_default_axes)
+
+    def __post_init__(self) -> None:
+        parse_channel_spec(self.channel)
+        for name in ("command_period_s", "status_period_s", "feedback_period_s"):
+            _positive(f"plc.{name}", getattr(self, name))
+        if not (0.0 <= self.boot_s <= 60.0):
+            raise ValueError(f"plc.boot_s must be in 0..60 s, got {self.boot_s!r}")
+        if not (0.0 < self.tick_s <= 0.01):
+            raise ValueError(f"plc.tick_s must be in (0, 0.01] s, got {self.tick_s!r}")
+        if isinstance(self.watchdog_periods, bool) or not isinstance(self.watchdog_periods, int) \
+                or self.watchdog_periods < 1:
+            raise ValueError(f"plc.watchdog_periods must be an integer >= 1, got {self.watchdog_periods!r}")
+        if set(self.axes) != set(AXES):
+            raise ValueError(f"axes: expected exactly {list(AXES)}, got {sorted(self.axes)}")
+        if set(self.initial_position_m) != set(AXIS_WORLD.values()):
+            raise ValueError(f"initial_position_m: expected keys x, y, z, got {sorted(self.initial_position_m)}")
+        for axis, cfg in self.axes.items():
+            cfg.validate(f"axes.{axis}")
+            start = self.initial_position(axis)
+            _finite(f"initial_position_m.{AXIS_WORLD[axis]}", start)
+            if not (cfg.min_m <= start <= cfg.max_m):
+                raise ValueError(f"initial_position_m.{AXIS_WORLD[axis]} = {start} m is outside the {axis} "
+                                 f"travel limits [{cfg.min_m}, {cfg.max_m}] m")
+
+    def initial_position(self, axis: str) -> float:
+        return self.initial_position_m[AXIS_WORLD[axis]]
+
+    @property
+    def rated_speeds(self) -> proto.RatedSpeeds:
+        return proto.RatedSpeeds(*(self.axes[a].rated_speed_mps for a in AXES))
+
+    @property
+    def watchdog_s(self) -> float:
+        return self.watchdog_periods * self.command_period_s
+
+    def with_tau_c(self, tau_c_s: float) -> "CraneConfig":
+        return replace(self, axes={a: replace(c, tau_c_s=tau_c_s) for a, c in self.axes.items()})
+
+    def to_mapping(self) -> dict[str, Any]:
+        """The TOML layout of this configuration (inverse of :meth:`from_mapping`)."""
+        plc = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("initial_position_m", "axes")}
+        return {"plc": plc, "initial_position_m": dict(self.initial_position_m),
+                "axes": {a: asdict(c) for a, c in self.axes.items()}}
+
+    @classmethod
+    def from_mapping(cls, data: dict[str, Any], source: str = "crane config") -> "CraneConfig":
+        """Build from the TOML layout; missing keys keep the defaults, unknown keys are errors."""
+        try:
+            return cls._from_mapping(data)
+        except ValueError as exc:
+            raise ValueError(f"{source}: {exc}") from None
+
+    @classmethod
+    def _from_mapping(cls, data: dict[str, Any]) -> "CraneConfig":
+        default = cls()
+        _no_unknown("", data, {"plc", "initial_position_m", "axes"})
+        plc = _table(data, "plc")
+        plc_fields = {f.name: f for f in fields(cls) if f.name not in ("initial_position_m", "axes")}
+        _no_unknown("plc.", plc, set(plc_fields))
+        kwargs: dict[str, Any] = {}
+        for name, value in plc.items():
+            expected = type(getattr(default, name))
+            kwargs[name] = _typed(f"plc.{name}", value, expected)
+        start = _table(data, "initial_position_m")
+        _no_unknown("initial_position_m.", start, {"x", "y", "z"})
+        position = dict(default.initial_position_m)
+        position.update({k: _typed(f"initial_position_m.{k}", v, float) for k, v in start.items()})
+        axes_table = _table(data, "axes")
+        _no_unknown("axes.", axes_table, set(AXES))
+        axes = dict(default.axes)
+        for axis, table in axes_table.items():
+            if not isinstance(table, dict):
+                raise ValueError(f"axes.{axis} must be a table")
+            known = {f.name for f in fields(AxisConfig)}
+            _no_unknown(f"axes.{axis}.", table, known)
+            axes[axis] = replace(axes[axis], **{k: _typed(f"axes.{axis}.{k}", v, float) for k, v in table.items()})
+        return cls(**kwargs, initial_position_m=position, axes=axes)
+
+
+def load_config(path: str | Path | None = None) -> CraneConfig:
+    """The packaged ``crane.toml``, overridden key by key by the file at ``path`` if given."""
+    base = tomllib.loads((files("rcbench.emulators") / CONFIG_RESOURCE).read_text(encoding="utf-8"))
+    config = CraneConfig.from_mapping(base, CONFIG_RESOURCE)
+    if path is None:
+        return config
+    path = Path(path)
+    try:
+        override = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    return CraneConfig.from_mapping(_deep_merge(config.to_mapping(), override), str(path))
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _table(data: dict[str, Any], key: str) -> dict[str, Any]:
+    value = data.get(key, {})
+    if not isinstance(value, dict):
+        raise ValueError(f"{key} must be a table")
+    return value
+
+
+def _no_unknown(prefix: str, table: dict[str, Any], known: set[str]) -> None:
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise ValueError(f"unknown key(s) {[prefix + k for k in unknown]}; known: {sorted(known)}")
+
+
+def _typed(key: str, value: Any, expected: type) -> Any:
+    if expected is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{key} must be a number, got {value!r}")
+        return float(value)
+    if expected is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{key} must be an integer, got {value!r}")
+        return value
+    if not isinstance(value, expected):
+        raise ValueError(f"{key} must be a {expected.__name__}, got {value!r}")
+    return value
+
+
+def _finite(key: str, value: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{key} must be a finite number, got {value!r}")
+
+
+def _positive(key: str, value: float) -> None:
+    _finite(key, value)
+    if value <= 0:
+        raise ValueError(f"{key} must be > 0, got {value!r}")
+
+
+# --- drive model -------------------------------------------------------------------------------------
+
+class AxisDrive:
+    """One crane axis: ramp generator (accel/decel limits) -> first-order lag tau_c -> position."""
+
+    def __init__(self, name: str, config: AxisConfig, position_m: float) -> None:
+        self.name = name
+        self.config = config
+        self.cmd_mps = 0.0        # speed asked of the drive this step (before limit switches)
+        self.setpoint_mps = 0.0   # ramp generator output
+        self.v_mps = 0.0          # actual speed
+        self.x_m = position_m
+
+    @property
+    def at_min(self) -> bool:
+        return self.x_m <= self.config.min_m
+
+    @property
+    def at_max(self) -> bool:
+        return self.x_m >= self.config.max_m
+
+    @property
+    def standstill(self) -> bool:
+        return self.setpoint_mps == 0.0 and abs(self.v_mps) < STANDSTILL_MPS
+
+    def step(self, dt_s: float, target_mps: float) -> None:
+        cfg = self.config
+        self.cmd_mps = target_mps
+        # A limit switch stops motion further into the limit; moving away is allowed.
+        if (self.at_max and target_mps > 0.0) or (self.at_min and target_mps < 0.0):
+            target_mps = 0.0
+        sp = self.setpoint_mps
+        slowing = (sp > 0.0 and target_mps < sp) or (sp < 0.0 and target_mps > sp)
+        max_change = (cfg.decel_mps2 if slowing else cfg.accel_mps2) * dt_s
+        sp += max(-max_change, min(max_change, target_mps - sp))
+        self.setpoint_mps = sp
+        self.v_mps += (sp - self.v_mps) * (1.0 - math.exp(-dt_s / cfg.tau_c_s))
+        if self.standstill:
+            self.v_mps = 0.0      # brake closed
+        self.x_m += self.v_mps * dt_s
+
+
+# --- the emulator ------------------------------------------------------------------------------------
+
+class CraneEmulator(Emulator):
+    name = "crane"
+
+    def __init__(self, backplane: BackplaneConfig, config: CraneConfig | None = None,
+                 faults: FaultSettings | None = None, seed: int = 0, bus=None) -> None:
+        config = config or CraneConfig()
+        super().__init__(backplane, faults, tick_s=config.tick_s, seed=seed)
+        self.config = config
+        self.bus = bus                          # injected (tests) or opened in setup()
+        self._owns_bus = bus is None
+        self.drives = {axis: AxisDrive(axis, config.axes[axis], config.initial_position(axis)) for axis in AXES}
+        self.state = CraneState.OFF
+        self.latched = FaultBits.NONE
+        self._rx_faults: WireFaults = WireFaults(self.rng)
+        self._tx_faults: WireFaults = WireFaults(self.rng)
+        self._prev_counter: int | None = None
+        self._last_valid_ns: int | None = None
+        self._requests_mps = (0.0, 0.0, 0.0)    # clamped speed requests of the last valid command
+        self._enable = False
+        self._enable_low_seen = False
+        self._overspeed = False
+        self._crc_seen = False                  # since the last status frame
+        self._stale_seen = False
+        self._start_ns: int | None = None
+        self._last_tick_ns = 0
+        self._next_status_ns = 0
+        self._next_feedback_ns = 0
+        self._status_counter = 0
+        self._feedback_counter = 0
+        self._last_reject_event_ns: dict[WireVerdict, int] = {}
+        self.last_watchdog_trip: dict[str, Any] | None = None
+        self.counters = {name: 0 for name in (
+            "rx_valid", "rx_crc", "rx_stale", "rx_length", "rx_unknown_id", "rx_format", "rx_undecodable",
+            "rx_lost_commands", "rx_echoes", "tx_frames", "tx_errors", "watchdog_trips", "estops")}
+        self._pub_position = self._pub_truth = self._pub_rx = self._pub_tx = None
+
+    # --- Emulator interface ------------------------------------------------------------------
+    def setup(self) -> None:
+        if self.bus is None:
+            self.bus = open_bus(self.config.channel)
+        keys = self.keys
+        self._pub_position = self.session.declare_publisher(keys.trolley_position)
+        self._pub_truth = self.session.declare_publisher(keys.truth(self.name))
+        self._pub_rx = self.session.declare_publisher(keys.wire_rx(self.name))
+        self._pub_tx = self.session.declare_publisher(keys.wire_tx(self.name))
+
+    def teardown(self) -> None:
+        for pub in (self._pub_position, self._pub_truth, self._pub_rx, self._pub_tx):
+            if pub is not None:
+                pub.undeclare()
+        self._pub_position = self._pub_truth = self._pub_rx = self._pub_tx = None
+        if self.bus is not None and self._owns_bus:
+            self.bus.shutdown()
+            self.bus = None
+
+    def tick(self, now_ns: int) -> None:
+        if self._start_ns is None:
+            self._start_ns = self._last_tick_ns = self._next_status_ns = self._next_feedback_ns = now_ns
+        dt_s = (now_ns - self._last_tick_ns) / 1e9
+        self._last_tick_ns = now_ns
+        if dt_s > MAX_STEP_S:
+            dt_s = self.tick_s
+        self._receive(now_ns)
+        self._supervise(now_ns)
+        self._integrate(dt_s)
+        self._transmit(now_ns)
+        self._publish_physics(now_ns)
+
+    def status(self) -> dict[str, Any]:
+        return {
+            "state": self.state.name,
+            "faults": _flag_names(self.reported_faults()),
+            "latched": _flag_names(self.latched),
+            "limits": _flag_names(self.limits()),
+            "enable": self._enable,
+            "channel": self.config.channel,
+            "position_m": {a: round(d.x_m, 6) for a, d in self.drives.items()},
+            "speed_mps": {a: round(d.v_mps, 6) for a, d in self.drives.items()},
+            "last_watchdog_trip": self.last_watchdog_trip,
+            "rx_dropped_by_fault": self._rx_faults.dropped,
+            "tx_dropped_by_fault": self._tx_faults.dropped,
+            **self.counters,
+        }
+
+    def on_faults_changed(self, old: FaultSettings, new: FaultSettings) -> None:
+        if new.estop and not old.estop:
+            self._latch(FaultBits.ESTOP, "e-stop opened")
+        elif old.estop and not new.estop:
+            self.event("info", "e-stop released; clear the latched fault with Enable low, then high")
+
+    # --- state -------------------------------------------------------------------------------
+    def limits(self) -> LimitBits:
+        bits = LimitBits.NONE
+        for axis, drive in self.drives.items():
+            if drive.at_min:
+                bits |= LimitBits.for_axis(axis, upper=False)
+            if drive.at_max:
+                bits |= LimitBits.for_axis(axis, upper=True)
+        return bits
+
+    def reported_faults(self) -> FaultBits:
+        bits = self.latched
+        if self._crc_seen:
+            bits |= FaultBits.CRC
+        if self._stale_seen:
+            bits |= FaultBits.STALE_COUNTER
+        if self._overspeed:
+            bits |= FaultBits.OVERSPEED_REQUEST
+        if self.limits():
+            bits |= FaultBits.LIMIT_SWITCH
+        return bits
+
+    def _set_state(self, state: CraneState, reason: str) -> None:
+        if state != self.state:
+            self.event("info", f"state {self.state.name} -> {state.name}: {reason}",
+                       state=state.name, previous=self.state.name)
+            self.state = state
+
+    def _latch(self, bits: FaultBits, reason: str, **fields: Any) -> None:
+        new = bits & ~self.latched
+        if not new:
+            return
+        self.latched |= new
+        self._enable_low_seen = False       # the low must come after the fault
+        if FaultBits.ESTOP in new:
+            self.counters["estops"] += 1
+        self.event("warning", f"fault latched: {reason}", fault=_flag_names(new), **fields)
+        if self.state in (CraneState.READY, CraneState.REMOTE_ACTIVE):
+            self._set_state(CraneState.STOPPING, reason)
+
+    # --- receive -----------------------------------------------------------------------------
+    def _receive(self, now_ns: int) -> None:
+        import can
+
+        # CLOCK_REALTIME (the kernel's receive stamp) -> CLOCK_MONOTONIC offset, once per drain.
+        realtime_offset_ns = time.time_ns() - time.monotonic_ns()
+        delayed = bool(self.faults.delay_s or self.faults.jitter_s)
+        for _ in range(MAX_RX_PER_TICK):
+            try:
+                msg = self.bus.recv(timeout=0)
+            except (can.CanError, OSError, ValueError):
+                self.counters["rx_undecodable"] += 1   # not even a CAN frame (garbage datagram)
+                continue
+            if msg is None:
+                break
+            if not msg.is_extended_id and msg.arbitration_id in proto.PLC_TX_IDS:
+                self.counters["rx_echoes"] += 1        # our own frames, echoed by udp_multicast
+                continue
+            stamp = _monotonic_stamp(msg.timestamp, realtime_offset_ns, now_ns)
+            self._rx_faults.submit(stamp, (stamp, msg), self.faults)
+        deliver_ns = max(now_ns, time.monotonic_ns())
+        for stamp, msg in self._rx_faults.due(deliver_ns):
+            self._handle_frame(deliver_ns if delayed else stamp, msg)
+
+    def _handle_frame(self, t_ns: int, msg) -> None:
+        data = bytes(msg.data)
+        verdict, command = self._judge(msg, data)
+        self._pub_rx.put(WIRE_EVENT.pack(t_ns, msg.arbitration_id, len(data), payload_digest(data), verdict))
+        if command is not None:
+            self._accept(command, t_ns)
+        else:
+            self._count_reject(verdict, msg, data, t_ns)
+
+    def _judge(self, msg, data: bytes) -> tuple[WireVerdict, CraneCommand | None]:
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+            return WireVerdict.FORMAT, None
+        if msg.arbitration_id != proto.COMMAND_ID:
+            return WireVerdict.UNKNOWN_ID, None
+        if msg.dlc != len(data):
+            return WireVerdict.LENGTH, None
+        try:
+            command = proto.decode_command(data)
+        except CraneFrameError as exc:
+            return _REASON_VERDICT.get(exc.reason, WireVerdict.FORMAT), None
+        if not proto.counter_advanced(self._prev_counter, command.counter):
+            return WireVerdict.STALE, None
+        return WireVerdict.VALID, command
+
+    def _count_reject(self, verdict: WireVerdict, msg, data: bytes, t_ns: int) -> None:
+        key = {WireVerdict.CRC: "rx_crc", WireVerdict.STALE: "rx_stale", WireVerdict.LENGTH: "rx_length",
+               WireVerdict.UNKNOWN_ID: "rx_unknown_id", WireVerdict.FORMAT: "rx_format"}[verdict]
+        self.counters[key] += 1
+        if verdict == WireVerdict.CRC:
+            self._crc_seen = True
+        elif verdict == WireVerdict.STALE:
+            self._stale_seen = True
+        last = self._last_reject_event_ns.get(verdict)
+        if last is None or t_ns - last >= REJECT_EVENT_INTERVAL_NS:
+            self._last_reject_event_ns[verdict] = t_ns
+            self.event("warning", f"frame rejected: {verdict.name.lower()}", can_id=msg.arbitration_id,
+                       data=data.hex(), count=self.counters[key])
+
+    def _accept(self, command: CraneCommand, t_ns: int) -> None:
+        if self._prev_counter is not None:
+            self.counters["rx_lost_commands"] += proto.counter_delta(self._prev_counter, command.counter) - 1
+        self._prev_counter = command.counter
+        self._last_valid_ns = t_ns
+        self.counters["rx_valid"] += 1
+        clamped = [proto.clamp_ref(ref) for ref in command.refs]
+        self._overspeed = any(flag for _, flag in clamped)
+        self._requests_mps = tuple(proto.ref_to_speed(ref, self.config.axes[axis].rated_speed_mps)
+                                   for axis, (ref, _) in zip(AXES, clamped))
+        self._enable = command.enable
+        if self.state == CraneState.OFF:
+            return
+        if self.latched:
+            if not command.enable:
+                self._enable_low_seen = True
+            elif self._enable_low_seen and self.state == CraneState.FAULT and not self.faults.estop:
+                cleared, self.latched, self._enable_low_seen = self.latched, FaultBits.NONE, False
+                self.event("info", "latched fault cleared by Enable low -> high", cleared=_flag_names(cleared))
+                self._set_state(CraneState.REMOTE_ACTIVE, "fault cleared, Enable high")
+            return
+        if command.enable and self.state in (CraneState.READY, CraneState.STOPPING):
+            self._set_state(CraneState.REMOTE_ACTIVE, "Enable high")
+        elif not command.enable and self.state == CraneState.REMOTE_ACTIVE:
+            self._set_state(CraneState.STOPPING, "Enable low")
+
+    # --- supervise, integrate ----------------------------------------------------------------
+    def _supervise(self, now_ns: int) -> None:
+        if self.state == CraneState.OFF and now_ns - self._start_ns >= self.config.boot_s * 1e9:
+            self._set_state(CraneState.STOPPING if self.latched else CraneState.READY, "boot complete")
+        if self.faults.estop and FaultBits.ESTOP not in self.latched:
+            self._latch(FaultBits.ESTOP, "e-stop opened")
+        if self.state == CraneState.REMOTE_ACTIVE and now_ns - self._last_valid_ns > self.config.watchdog_s * 1e9:
+            since_ms = (now_ns - self._last_valid_ns) / 1e6
+            self.counters["watchdog_trips"] += 1
+            self.last_watchdog_trip = {"t_ns": now_ns, "last_valid_rx_ns": self._last_valid_ns,
+                                       "since_last_valid_ms": round(since_ms, 3)}
+            self._latch(FaultBits.WATCHDOG, f"no valid command for {since_ms:.1f} ms "
+                        f"(limit {self.config.watchdog_s * 1e3:.1f} ms)", since_last_valid_ms=round(since_ms, 3))
+
+    def _integrate(self, dt_s: float) -> None:
+        active = self.state == CraneState.REMOTE_ACTIVE
+        for axis, request in zip(AXES, self._requests_mps):
+            self.drives[axis].step(dt_s, request if active else 0.0)
+        if self.state == CraneState.STOPPING and all(d.standstill for d in self.drives.values()):
+            self._set_state(CraneState.FAULT if self.latched else CraneState.READY, "standstill")
+
+    # --- transmit, publish -------------------------------------------------------------------
+    def _transmit(self, now_ns: int) -> None:
+        if now_ns >= self._next_status_ns:
+            self._next_status_ns = _next_deadline(self._next_status_ns, now_ns, self.config.status_period_s)
+            status = CraneStatus(self.state, self.reported_faults(), self.limits(), self.counters["rx_crc"],
+                                 self.counters["rx_stale"], self._enable, self._status_counter)
+            self._status_counter = proto.next_counter(self._status_counter)
+            self._crc_seen = self._stale_seen = False
+            self._tx_faults.submit(now_ns, (proto.STATUS_ID, proto.encode_status(status)), self.faults)
+        if now_ns >= self._next_feedback_ns:
+            self._next_feedback_ns = _next_deadline(self._next_feedback_ns, now_ns, self.config.feedback_period_s)
+            d = self.drives
+            position = CranePosition(d["bridge"].x_m * 1e3, d["trolley"].x_m * 1e3, d["hoist"].x_m * 1e3,
+                                     self._feedback_counter)
+            self._feedback_counter = proto.next_counter(self._feedback_counter)
+            for frame in proto.encode_feedback(position):
+                self._tx_faults.submit(now_ns, frame, self.faults)
+        for can_id, data in self._tx_faults.due(now_ns):
+            self._send(can_id, data)
+
+    def _send(self, can_id: int, data: bytes) -> None:
+        import can
+
+        msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False)
+        t_ns = time.monotonic_ns()
+        try:
+            self.bus.send(msg)
+        except (can.CanError, OSError) as exc:
+            self.counters["tx_errors"] += 1
+            if self.counters["tx_errors"] == 1 or self.counters["tx_errors"] % 1000 == 0:
+                self.event("warning", f"CAN send failed: {exc}", tx_errors=self.counters["tx_errors"])
+            return
+        self.counters["tx_frames"] += 1
+        self._pub_tx.put(WIRE_EVENT.pack(t_ns, can_id, len(data), payload_digest(data), WireVerdict.VALID))
+
+    def _publish_physics(self, now_ns: int) -> None:
+        d = self.drives
+        self._pub_position.put(TROLLEY_POSITION.pack(now_ns, d["trolley"].x_m, d["bridge"].x_m, d["hoist"].x_m))
+        self._pub_truth.put(proto.CRANE_TRUTH.pack(
+            now_ns, int(self.state), int(self.reported_faults()),
+            *(d[a].cmd_mps for a in AXES), *(d[a].v_mps for a in AXES), *(d[a].x_m for a in AXES)))
+
+
+def _monotonic_stamp(timestamp_s: float, realtime_offset_ns: int, fallback_ns: int) -> int:
+    """A bus receive timestamp (CLOCK_REALTIME seconds) as monotonic ns, or ``fallback_ns`` (the
+    tick's time) when the bus gave none plausible (not within the last second)."""
+    stamp = int(timestamp_s * 1e9) - realtime_offset_ns
+    return stamp if 0 <= time.monotonic_ns() - stamp < 1_000_000_000 else fallback_ns
+
+
+def _next_deadline(deadline_ns: int, now_ns: int, period_s: float) -> int:
+    period_ns = int(period_s * 1e9)
+    deadline_ns += period_ns
+    return deadline_ns if deadline_ns > now_ns else now_ns + period_ns   # fell behind: resync
+
+
+def _flag_names(bits) -> list[str]:
+    return [m.name.lower() for m in type(bits) if m.value and m in bits]
+
+
+# --- command line ------------------------------------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, default=None, metavar="TOML",
+                        help="crane settings overriding the packaged crane.toml key by key")
+    parser.add_argument("--channel", default=None, metavar="SPEC", help=f"CAN channel: {SPEC_HELP}")
+    parser.add_argument("--bench", default=DEFAULT_BENCH, help="backplane bench name (default %(default)s)")
+    parser.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT,
+                        help="backplane base port (default %(default)s)")
+    parser.add_argument("--router", default=None, metavar="ENDPOINT", help="zenohd endpoint, e.g. tcp/10.0.0.2:7447")
+    parser.add_argument("--tau-c-s", type=float, default=None, help="velocity lag tau_c of every axis (s)")
+    parser.add_argument("--command-period-s", type=float, default=None, help="expected command period (s)")
+    parser.add_argument("--boot-s", type=float, default=None, help="time in OFF before READY (s)")
+    for coord, axis in (("x", "trolley"), ("y", "bridge"), ("z", "hoist")):
+        parser.add_argument(f"--initial-{coord}-m", type=float, default=None,
+                            help=f"initial {axis} position (world {coord}, m)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed of the fault injection")
+    parser.add_argument("--duration-s", type=float, default=None, help="exit after this many seconds")
+    add_fault_arguments(parser)
+
+
+def config_from_args(args: argparse.Namespace) -> CraneConfig:
+    config = load_config(args.config)
+    changes: dict[str, Any] = {}
+    if args.channel is not None:
+        changes["channel"] = args.channel
+    if args.command_period_s is not None:
+        changes["command_period_s"] = args.command_period_s
+    if args.boot_s is not None:
+        changes["boot_s"] = args.boot_s
+    start = dict(config.initial_position_m)
+    for coord in "xyz":
+        value = getattr(args, f"initial_{coord}_m")
+        if value is not None:
+            start[coord] = value
+    config = replace(config, initial_position_m=start, **changes)
+    if args.tau_c_s is not None:
+        config = config.with_tau_c(args.tau_c_s)
+    return config
+
+
+def build_from_args(args: argparse.Namespace) -> CraneEmulator:
+    """The emulator described by parsed :func:`add_arguments` flags (``ValueError`` on bad settings)."""
+    backplane = BackplaneConfig(bench=args.bench, base_port=args.base_port, router=args.router)
+    return CraneEmulator(backplane, config_from_args(args), faults_from_args(args), seed=args.seed)
+
+
+def run(args: argparse.Namespace) -> int:
+    emulator = build_from_args(args)
+    emulator.install_signal_handlers()
+    return emulator.run(args.duration_s)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m rcbench.emulators.crane",
+                                     description="crane PLC emulator (CAN velocity interface of crane.dbc)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log debug output")
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        return run(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"crane emulator: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,543 @@
+"""The MCAP recorder (SPEC 7 "Recording"): cheap on the control thread, written by another process.
+
+The control process only packs each message into a small binary frame and appends it to a batch; a
+batch (≤ ``PIPE_BUF`` bytes, so every write is atomic) goes down a non-blocking pipe to a **writer
+process** (``python -m rcbench.harness.recorder --writer FD``), which owns the ``mcap`` writer, zstd
+compression and the disk — nothing competes for the control process's GIL.  A full pipe never blocks
+the control thread: the batch is dropped and counted (the count is reported by :meth:`Recorder.close`,
+as an event and in the file's ``recorder_stats`` metadata).
+
+The writer finishes a chunk at least every ``flush_period_s`` (0.5 s), so a killed run leaves a file
+readable up to its last half second: if the *harness* is killed, the writer sees end-of-file on the pipe
+and finishes the file properly (summary included); if the *writer* is killed, the file lacks only its
+summary and last chunk, and :func:`rcbench.harness.analysis.load_recording` reads what is there.
+
+With a ``backplane``, the writer process also subscribes to ``rcbench/<bench>/**`` (Zenoh FIFO channel
+handler drained by a thread of the writer process, role ``"recorder"``) and records the emulators'
+telemetry with its own receive time (see :func:`recording_schema.topic_for_key`).
+
+Frame on the pipe: ``<I frame_len><H topic_id><q t_ns>payload`` (``frame_len`` counts what follows it).
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import logging
+import os
+import platform
+import select
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rcbench.harness import recording_schema as rs
+from rcbench.protocols.backplane import BackplaneConfig, payload_digest
+
+log = logging.getLogger("rcbench.harness.recorder")
+
+_HEADER = struct.Struct("<IHq")
+_CYCLE_FRAME = struct.Struct("<IHq" + rs.CONTROL_CYCLE._struct.format[1:])
+_TIMING_FRAME = struct.Struct("<IHq" + rs.CONTROL_TIMING._struct.format[1:])
+_WIRE_FRAME = struct.Struct("<IHq" + rs.WIRE_PREFIX._struct.format[1:] + "I")
+PIPE_BUF = select.PIPE_BUF            # writes up to this size are atomic on a pipe
+CONTROL_TOPIC_ID = 0xFFFF             # recorder-internal frames (JSON), e.g. the final drop count
+_TID = rs.TOPIC_ID
+_TID_CYCLE, _TID_TIMING = _TID["/control/cycle"], _TID["/control/timing"]
+_CYCLE_SIZE = rs.CONTROL_CYCLE.size + 10
+_TIMING_SIZE = rs.CONTROL_TIMING.size + 10
+BATCH_MAX_AGE_NS = 20_000_000         # log() ships a batch whose first frame is older than this
+
+
+@dataclass
+class RecorderStats:
+    path: str
+    frames_sent: int = 0
+    frames_dropped: int = 0           # dropped in the control process (pipe full or writer gone)
+    messages_written: int = 0         # reported by the writer process
+    zenoh_samples: int = 0
+    writer_exit_code: int | None = None
+
+
+def default_metadata(extra: dict[str, dict[str, str]] | None = None) -> dict[str, dict[str, str]]:
+    """Host, Python, package versions and git revision, plus ``extra`` (parameters, ...)."""
+    from importlib import metadata as im
+
+    versions = {}
+    for pkg in ("rcbench", "numpy", "scipy", "mcap", "zstandard", "eclipse-zenoh", "python-can", "cantools",
+                "matplotlib"):
+        try:
+            versions[pkg] = im.version(pkg)
+        except im.PackageNotFoundError:
+            versions[pkg] = "not installed"
+    repo = Path(__file__).resolve().parent.parent
+    git = {"revision": "unknown", "dirty": "unknown"}
+    try:
+        git["revision"] = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True,
+                                         text=True, timeout=5).stdout.strip() or "unknown"
+        status = subprocess.run(["git", "-C", str(repo), "status", "--porcelain"], capture_output=True,
+                                text=True, timeout=5).stdout
+        git["dirty"] = "true" if status.strip() else "false"
+    except (OSError, subprocess.SubprocessError):
+        pass
+    meta = {
+        "host": {"hostname": socket.gethostname(), "platform": platform.platform(), "machine": platform.machine(),
+                 "cpus": str(os.cpu_count())},
+        "python": {"version": sys.version.split()[0], "implementation": platform.python_implementation(),
+                   "executable": sys.executable},
+        "versions": versions,
+        "git": git,
+    }
+    for name, values in (extra or {}).items():
+        meta[name] = {str(k): str(v) for k, v in values.items()}
+    return meta
+
+
+def default_attachments(suite_text: str | None) -> dict[str, bytes]:
+    """The suite TOML (the verdicts' limits) and the crane DBC, if present."""
+    out: dict[str, bytes] = {}
+    if suite_text is not None:
+        out[rs.SUITE_ATTACHMENT] = suite_text.encode()
+    try:
+        from importlib import resources
+
+        dbc = resources.files("rcbench.protocols").joinpath("crane.dbc")
+        if dbc.is_file():
+            out[rs.DBC_ATTACHMENT] = dbc.read_bytes()
+    except (ModuleNotFoundError, OSError):
+        pass
+    return out
+
+
+class Recorder:
+    """Record one suite run into ``path`` (see the module docstring).
+
+    Control-thread API (cheap, never blocks): :meth:`cycle`, :meth:`timing`, :meth:`log`, :meth:`wire`
+    and its shorthands.  :meth:`cycle` ships the frames batched since the last call, so call it once per
+    control cycle; :meth:`flush` does the same explicitly.  :meth:`event`, :meth:`trial_start` and
+    :meth:`trial_end` ship at once (any thread).
+    """
+
+    def __init__(self, path: str | Path, backplane: BackplaneConfig | None = None,
+                 metadata: dict[str, dict[str, str]] | None = None, attachments: dict[str, bytes] | None = None,
+                 *, flush_period_s: float = 0.5, pipe_size: int = 1 << 20, lossless: bool = False) -> None:
+        """``lossless``: wait for the writer instead of dropping when the pipe is full — for offline
+        producers (simulation, tests, benchmarks), never for a real-time loop."""
+        if not (0.0 < flush_period_s <= 1.0):
+            raise ValueError(f"flush_period_s must be in (0, 1] s (SPEC: on disk at least once a second), "
+                             f"got {flush_period_s}")
+        self.path = Path(path)
+        self.backplane = backplane
+        self.metadata = metadata or {}
+        self.attachments = attachments or {}
+        self.flush_period_s = flush_period_s
+        self.lossless = lossless
+        self.pipe_size = pipe_size
+        self.stats = RecorderStats(str(self.path))
+        self._proc: subprocess.Popen | None = None
+        self._fd: int | None = None
+        self._lock = threading.Lock()
+        self._batch = bytearray()
+        self._batch_frames = 0
+        self._batch_t0 = 0
+        self._dead = False
+
+    # --- lifecycle --------------------------------------------------------------------------------
+    def start(self, timeout_s: float = 30.0) -> None:
+        """Spawn the writer process; returns once the file is open (and Zenoh subscribed, if any)."""
+        if self._proc is not None:
+            raise RuntimeError("recorder already started")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        read_fd, write_fd = os.pipe()
+        try:
+            import fcntl
+
+            fcntl.fcntl(write_fd, 1031, self.pipe_size)   # F_SETPIPE_SZ: room for ~1 s of data
+        except OSError:
+            pass
+        os.set_blocking(write_fd, False)
+        config = {
+            "path": str(self.path), "flush_period_s": self.flush_period_s,
+            "backplane": None if self.backplane is None else {
+                "bench": self.backplane.bench, "base_port": self.backplane.base_port,
+                "host": self.backplane.host, "router": self.backplane.router},
+            "metadata": self.metadata,
+            "attachments": {k: base64.b64encode(v).decode() for k, v in self.attachments.items()},
+        }
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "rcbench.harness.recorder", "--writer", str(read_fd)],
+            pass_fds=(read_fd,), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        os.close(read_fd)
+        self._fd = write_fd
+        self._proc.stdin.write(json.dumps(config))
+        self._proc.stdin.close()
+        ready, _, _ = select.select([self._proc.stdout], [], [], timeout_s)
+        line = self._proc.stdout.readline() if ready else ""
+        if not line.startswith("ready"):
+            self._proc.kill()
+            self._proc.wait()
+            raise RuntimeError(f"recorder writer process did not start (got {line!r}); see its stderr")
+
+    @property
+    def writer_pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
+
+    @property
+    def dropped(self) -> int:
+        return self.stats.frames_dropped
+
+    def close(self, timeout_s: float = 60.0) -> RecorderStats:
+        """Ship what is batched, tell the writer the drop count, wait for it to finish the file."""
+        if self._proc is None or self._fd is None:
+            return self.stats
+        if self.stats.frames_dropped:
+            self.event("warning", f"recorder dropped {self.stats.frames_dropped} messages (pipe full)",
+                       dropped=self.stats.frames_dropped)
+        with self._lock:
+            self._ship_locked()
+            body = json.dumps({"frames_sent": self.stats.frames_sent,
+                               "frames_dropped": self.stats.frames_dropped}).encode()
+            self._write_large_locked(_HEADER.pack(len(body) + 10, CONTROL_TOPIC_ID, time.monotonic_ns()) + body)
+        os.close(self._fd)
+        self._fd = None
+        try:
+            self._proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+        out = self._proc.stdout.read()
+        self._proc.stdout.close()
+        self.stats.writer_exit_code = self._proc.returncode
+        for line in (out or "").splitlines():
+            if line.startswith("{"):
+                try:
+                    done = json.loads(line)
+                    self.stats.messages_written = int(done.get("messages_written", 0))
+                    self.stats.zenoh_samples = int(done.get("zenoh_samples", 0))
+                except ValueError:
+                    pass
+        if self.stats.frames_dropped:
+            log.warning("recorder dropped %d of %d messages", self.stats.frames_dropped,
+                        self.stats.frames_sent + self.stats.frames_dropped)
+        self._proc = None
+        return self.stats
+
+    def __enter__(self) -> "Recorder":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- control-thread API -----------------------------------------------------------------------
+    def cycle(self, *values) -> None:
+        """One ``/control/cycle`` sample (the fields of ``CONTROL_CYCLE`` in order, ``t_ns`` first); ships
+        the batch."""
+        frame = _CYCLE_FRAME.pack(_CYCLE_SIZE, _TID_CYCLE, values[0], *values)
+        with self._lock:
+            self._append_locked(frame, values[0])
+            self._ship_locked()
+
+    def timing(self, *values) -> None:
+        """One ``/control/timing`` sample (cycle, scheduled_ns, wake_ns, compute_ns, overrun); log time =
+        wake_ns."""
+        frame = _TIMING_FRAME.pack(_TIMING_SIZE, _TID_TIMING, values[2], *values)
+        with self._lock:
+            self._append_locked(frame, values[2])
+
+    def log(self, topic: str, t_ns: int, payload: bytes) -> None:
+        """Any topic of :data:`recording_schema.TOPICS`, payload already encoded."""
+        frame = _HEADER.pack(len(payload) + 10, _TID[topic], t_ns) + payload
+        with self._lock:
+            self._append_locked(frame, t_ns)
+            if t_ns - self._batch_t0 > BATCH_MAX_AGE_NS:
+                self._ship_locked()
+
+    def wire(self, topic: str, t_ns: int, ident: int, data: bytes, digest: int | None = None) -> None:
+        """A raw datagram / CAN frame seen by the harness (``/wire/udp/tx`` etc.)."""
+        if digest is None:
+            digest = payload_digest(data)
+        frame = _WIRE_FRAME.pack(len(data) + 34, _TID[topic], t_ns, t_ns, ident, digest, len(data)) + data
+        with self._lock:
+            self._append_locked(frame, t_ns)
+            if t_ns - self._batch_t0 > BATCH_MAX_AGE_NS:
+                self._ship_locked()
+
+    def udp_tx(self, t_ns: int, port: int, data: bytes, digest: int | None = None) -> None:
+        self.wire("/wire/udp/tx", t_ns, port, data, digest)
+
+    def udp_rx(self, t_ns: int, port: int, data: bytes, digest: int | None = None) -> None:
+        self.wire("/wire/udp/rx", t_ns, port, data, digest)
+
+    def can_tx(self, t_ns: int, can_id: int, data: bytes, digest: int | None = None) -> None:
+        self.wire("/wire/can/tx", t_ns, can_id, data, digest)
+
+    def can_rx(self, t_ns: int, can_id: int, data: bytes, digest: int | None = None) -> None:
+        self.wire("/wire/can/rx", t_ns, can_id, data, digest)
+
+    def flush(self) -> None:
+        """Ship the batch now (e.g. when the loop is idle)."""
+        with self._lock:
+            self._ship_locked()
+
+    # --- any-thread API ---------------------------------------------------------------------------
+    def event(self, level: str | int, message: str, **fields: Any) -> None:
+        """A ``foxglove.Log`` line on ``/events``; ``fields`` are appended to the message as JSON."""
+        t_ns = time.monotonic_ns()
+        text = f"{message} {json.dumps(fields, default=str, sort_keys=True)}" if fields else message
+        self._send_now("/events", t_ns, rs.foxglove_log(t_ns, level, text, "harness"))
+
+    def trial_start(self, name: str, spec: dict[str, Any], t_ns: int | None = None) -> None:
+        t_ns = time.monotonic_ns() if t_ns is None else t_ns
+        body = {"kind": "start", "t_ns": t_ns, "trial": name, "spec": spec}
+        self._send_now("/trial", t_ns, json.dumps(body, default=str).encode())
+
+    def trial_end(self, name: str, outcome: dict[str, Any], t_ns: int | None = None) -> None:
+        """``outcome``: at least ``{"stop_reason": None | str}`` (the supervisor's reason, if it stopped)."""
+        t_ns = time.monotonic_ns() if t_ns is None else t_ns
+        body = {"kind": "end", "t_ns": t_ns, "trial": name, "outcome": outcome}
+        self._send_now("/trial", t_ns, json.dumps(body, default=str).encode())
+
+    # --- internals --------------------------------------------------------------------------------
+    def _send_now(self, topic: str, t_ns: int, payload: bytes) -> None:
+        frame = _HEADER.pack(len(payload) + 10, _TID[topic], t_ns) + payload
+        with self._lock:
+            self._ship_locked()
+            if len(frame) <= PIPE_BUF:
+                self._append_locked(frame, t_ns)
+                self._ship_locked()
+            else:
+                self._write_large_locked(frame)
+
+    def _append_locked(self, frame: bytes, t_ns: int) -> None:
+        if len(self._batch) + len(frame) > PIPE_BUF:
+            self._ship_locked()
+        if not self._batch_frames:
+            self._batch_t0 = t_ns
+        self._batch += frame
+        self._batch_frames += 1
+
+    def _ship_locked(self) -> None:
+        if not self._batch_frames:
+            return
+        n = self._batch_frames
+        if self.lossless:
+            self._write_large_locked(bytes(self._batch), timeout_s=60.0, frames=n)
+        elif self._dead or self._fd is None:
+            self.stats.frames_dropped += n
+        else:
+            try:
+                os.write(self._fd, self._batch)      # <= PIPE_BUF: all or nothing
+                self.stats.frames_sent += n
+            except BlockingIOError:
+                self.stats.frames_dropped += n
+            except (BrokenPipeError, OSError):
+                self._dead = True
+                self.stats.frames_dropped += n
+        self._batch.clear()
+        self._batch_frames = 0
+
+    def _write_large_locked(self, frame: bytes, timeout_s: float = 5.0, frames: int = 1) -> None:
+        """A frame larger than PIPE_BUF (trial spec, final stats): wait for room, never tear a frame."""
+        if self._dead or self._fd is None:
+            self.stats.frames_dropped += frames
+            return
+        view = memoryview(frame)
+        deadline = time.monotonic() + timeout_s
+        try:
+            while view:
+                try:
+                    n = os.write(self._fd, view)
+                    view = view[n:]
+                except BlockingIOError:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        raise BrokenPipeError("recorder writer not draining") from None
+                    select.select([], [self._fd], [], min(left, 0.1))
+            self.stats.frames_sent += frames
+        except (BrokenPipeError, OSError):
+            self._dead = True
+            self.stats.frames_dropped += frames
+
+
+# ====================================================================================================
+# The writer process
+# ====================================================================================================
+
+class _Writer:
+    def __init__(self, config: dict[str, Any]) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self.path = config["path"]
+        self.flush_period_ns = int(float(config["flush_period_s"]) * 1e9)
+        self.file = open(self.path, "wb")
+        self.mcap = Writer(self.file, compression=CompressionType.ZSTD, chunk_size=4 << 20)
+        self.mcap.start(profile="", library="rcbench recorder")
+        self.channels: dict[str, int] = {}
+        self.schemas: dict[tuple[str, str], int] = {}
+        self.sequence: dict[int, int] = {}
+        self.messages = 0
+        self.harness_stats: dict[str, Any] = {}
+        self.zenoh_samples = 0
+        self.zenoh_mismatched = 0
+        bp = config.get("backplane")
+        self.bench = bp["bench"] if bp else None
+        meta = dict(config.get("metadata") or {})
+        meta.setdefault("recording", {})
+        meta["recording"] = {**{k: str(v) for k, v in meta["recording"].items()},
+                             "format_version": rs.RECORDING_FORMAT_VERSION,
+                             "start_monotonic_ns": str(time.monotonic_ns()),
+                             "start_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                             "bench": self.bench or ""}
+        for name, values in meta.items():
+            self.mcap.add_metadata(name, {str(k): str(v) for k, v in values.items()})
+        now = time.time_ns()
+        for name, b64 in (config.get("attachments") or {}).items():
+            media = "application/toml" if name.endswith(".toml") else "text/plain"
+            self.mcap.add_attachment(create_time=now, log_time=now, name=name, media_type=media,
+                                     data=base64.b64decode(b64))
+        for name in rs.HARNESS_TOPICS:
+            self.channel(name)
+        self.file.flush()
+
+    def channel(self, topic_name: str) -> int:
+        cid = self.channels.get(topic_name)
+        if cid is None:
+            topic = rs.TOPIC_BY_NAME[topic_name]
+            key = (topic.schema_name, topic.schema_text)
+            sid = self.schemas.get(key)
+            if sid is None:
+                sid = self.schemas[key] = self.mcap.register_schema(topic.schema_name, topic.schema_encoding,
+                                                                    topic.schema_bytes)
+            cid = self.channels[topic_name] = self.mcap.register_channel(topic_name, topic.message_encoding, sid)
+            self.sequence[cid] = 0
+        return cid
+
+    def write(self, topic_name: str, t_ns: int, payload: bytes) -> None:
+        cid = self.channel(topic_name)
+        seq = self.sequence[cid] = self.sequence[cid] + 1
+        self.mcap.add_message(channel_id=cid, log_time=t_ns, publish_time=t_ns, data=payload, sequence=seq)
+        self.messages += 1
+
+    def zenoh_sample(self, t_ns: int, key: str, payload: bytes) -> None:
+        self.zenoh_samples += 1
+        topic_name = rs.topic_for_key(self.bench, key)
+        topic = rs.TOPIC_BY_NAME[topic_name]
+        if topic_name.endswith("/events"):
+            payload = rs.emulator_event_to_log(payload, key.split("/")[2], t_ns)
+        elif topic.layout is not None and len(payload) != topic.layout.size:
+            self.zenoh_mismatched += 1
+            topic_name, payload = "/zenoh/other", rs.encode_raw(key, payload)
+        elif topic.schema_name == "rcbench/RawSample":
+            payload = rs.encode_raw(key, payload)
+        self.write(topic_name, t_ns, payload)
+
+    def finish(self) -> None:
+        self.mcap.add_metadata("recorder_stats", {
+            "messages_written": str(self.messages), "zenoh_samples": str(self.zenoh_samples),
+            "zenoh_size_mismatches": str(self.zenoh_mismatched),
+            **{k: str(v) for k, v in self.harness_stats.items()}})
+        self.mcap.finish()
+        self.file.flush()
+        os.fsync(self.file.fileno())
+        self.file.close()
+
+
+class _ZenohTap:
+    """Subscribes to the bench's keys; a thread stamps each sample on receipt and queues it."""
+
+    def __init__(self, backplane: BackplaneConfig) -> None:
+        import zenoh
+
+        from rcbench.protocols.backplane import open_session
+
+        self.queue: deque = deque()
+        self.session = open_session(backplane, "recorder")
+        self.sub = self.session.declare_subscriber(backplane.keys.everything, zenoh.handlers.FifoChannel(1 << 16))
+        self._stop = False
+        self.thread = threading.Thread(target=self._run, name="zenoh-tap", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self._stop:
+            try:
+                sample = self.sub.recv()
+            except Exception:        # the session closed: the channel is disconnected
+                return
+            self.queue.append((time.monotonic_ns(), str(sample.key_expr), bytes(sample.payload.to_bytes())))
+
+    def close(self) -> None:
+        self._stop = True
+        try:
+            self.sub.undeclare()
+            self.session.close()
+        except Exception:
+            pass
+        self.thread.join(timeout=2.0)
+
+
+def _writer_main(read_fd: int) -> int:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)     # Ctrl-C reaches the whole process group: the harness
+    stop = threading.Event()                         # closes us; SIGTERM finishes the file and exits
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    config = json.loads(sys.stdin.read())
+    writer = _Writer(config)
+    tap = None
+    if config.get("backplane"):
+        tap = _ZenohTap(BackplaneConfig(**config["backplane"]))
+    print("ready", flush=True)
+    buf = bytearray()
+    last_flush = time.monotonic_ns()
+    eof = False
+    while not eof and not stop.is_set():
+        ready, _, _ = select.select([read_fd], [], [], 0.05)
+        if ready:
+            data = os.read(read_fd, 1 << 20)
+            if not data:
+                eof = True
+            buf += data
+            pos = 0
+            end = len(buf)
+            while end - pos >= 4:
+                (n,) = struct.unpack_from("<I", buf, pos)
+                if end - pos - 4 < n:
+                    break
+                tid, t_ns = struct.unpack_from("<Hq", buf, pos + 4)
+                payload = bytes(buf[pos + 14:pos + 4 + n])
+                pos += 4 + n
+                if tid == CONTROL_TOPIC_ID:
+                    writer.harness_stats.update(json.loads(payload))
+                else:
+                    writer.write(rs.TOPICS[tid].name, t_ns, payload)
+            del buf[:pos]
+        if tap is not None:
+            q = tap.queue
+            while q:
+                writer.zenoh_sample(*q.popleft())
+        now = time.monotonic_ns()
+        if now - last_flush >= writer.flush_period_ns:
+            writer.mcap.flush()          # finishes the chunk: on disk (page cache) from here on
+            last_flush = now
+    if tap is not None:
+        tap.close()
+        while tap.queue:
+            writer.zenoh_sample(*tap.queue.popleft())
+    writer.finish()
+    print(json.dumps({"messages_written": writer.messages, "zenoh_samples": writer.zenoh_samples}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--writer":
+        raise SystemExit(_writer_main(int(sys.argv[2])))
+    print("usage: python -m rcbench.harness.recorder --writer FD (spawned by Recorder.start)", file=sys.stderr)
+    raise SystemExit(2)

@@ -1,0 +1,343 @@
+"""The trial runtime: one control loop that hosts both admittance controllers and talks to the robot and
+the crane only through their clients (UDP and CAN), exactly as it would to real hardware.
+
+Every cycle (absolute-deadline schedule, default 4 ms):
+  1. drain the iiwa state socket and the CAN bus (non-blocking), record the raw traffic;
+  2. update the measurements: x_r from the forward kinematics of the measured joints, F from the
+     reported wrench (scheme sign), v_xr by differencing, x_c / v_c from the PLC's position feedback;
+  3. the phase computes the robot velocity command and the crane velocity command (a trial: the two
+     admittances; a move: a trapezoid and a crane position hold);
+  4. limits, then the safety supervisor — before anything is sent;
+  5. send the absolute pose (the increment integrated onto the start pose) and, every crane command
+     period, the CAN command; record the cycle and its timing.
+
+On a supervisor stop the robot holds its last commanded pose and the crane is commanded to zero, then
+disabled; the trial's outcome names the reason.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+from rcbench.controllers.admittance import CraneAdmittance, RobotAdmittance
+from rcbench.controllers.limits import ForceFilter, VelocityLimiter
+from rcbench.controllers.trajectory import Trapezoid
+from rcbench.harness.scheduler import PeriodicScheduler, Wake
+from rcbench.harness.suite import Suite, TrialSpec
+from rcbench.harness.supervisor import CycleInputs, Stop, StopCode, Supervisor
+
+PROGRESS_PERIOD_S = 0.25
+MOVE_SPEED_MPS = 0.15           # robot speed between trials (returns to the start pose)
+MOVE_RAMP_S = 0.5
+CRANE_HOLD_GAIN_PER_S = 2.0     # crane position hold during moves: v = gain * (target - x_c)
+CRANE_HOLD_TOLERANCE_M = 0.002
+
+
+class Progress(Protocol):
+    def update(self, phase: str, t_s: float, duration_s: float, info: str) -> None: ...
+
+
+@dataclass
+class Measurements:
+    x_r_m: float = math.nan
+    v_xr_mps: float = 0.0
+    force_N: float = 0.0
+    last_state_ns: int | None = None
+    x_c_m: float = math.nan
+    v_c_mps: float = 0.0
+    last_crane_status_ns: int | None = None
+    crane_state: int = 0
+    crane_faults: int = 0
+    crane_fault_names: str = ""
+    _prev_state: tuple[int, float] | None = None
+    _prev_crane: tuple[int, float] | None = None
+
+
+@dataclass
+class TrialOutcome:
+    name: str
+    completed: bool
+    stop_code: int = 0
+    reason: str = ""
+    duration_s: float = 0.0
+    cycles: int = 0
+    overruns: int = 0
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"completed": self.completed, "stop_code": self.stop_code, "stop_reason": self.reason,
+                "duration_s": self.duration_s, "cycles": self.cycles, "overruns": self.overruns, **self.extra}
+
+
+class Phase(Protocol):
+    name: str
+    duration_s: float
+
+    def commands(self, dt_s: float, t_s: float, m: Measurements) -> tuple[float, float, dict]: ...
+
+    def done(self, t_s: float, m: Measurements) -> bool: ...
+
+
+class TrialPhase:
+    """The collaboration scheme: robot v = v_xd - v_ar(F); crane v_ac = crane admittance(F)."""
+
+    def __init__(self, suite: Suite, spec: TrialSpec, method: str = "euler") -> None:
+        self.name = spec.name
+        self.profile: Trapezoid = spec.trapezoid
+        self.duration_s = self.profile.duration_s
+        self.robot = RobotAdmittance(suite.robot, method)
+        self.crane = CraneAdmittance(suite.crane, method)
+        self.force_filter = ForceFilter(0.0)
+
+    def commands(self, dt_s, t_s, m):
+        force = self.force_filter.step(dt_s, m.force_N)
+        v_xd = self.profile.velocity(t_s)
+        v_cmd, v_ar = self.robot.command(dt_s, v_xd, force)
+        v_ac = self.crane.step(dt_s, force)
+        return v_cmd, v_ac, {"v_xd": v_xd, "v_ar": v_ar, "force_filtered": force, "v_ac": v_ac}
+
+    def done(self, t_s, m):
+        return t_s >= self.duration_s
+
+
+class MovePhase:
+    """Robot to ``x_target_m`` on a trapezoid; the crane holds ``crane_target_m`` (position loop)."""
+
+    def __init__(self, name: str, x_from_m: float, x_target_m: float, crane_target_m: float | None,
+                 speed_mps: float = MOVE_SPEED_MPS, settle_s: float = 0.3) -> None:
+        self.name = name
+        distance = x_target_m - x_from_m
+        speed = min(speed_mps, max(abs(distance) / (MOVE_RAMP_S + 1e-9), 1e-4))
+        ramp = min(MOVE_RAMP_S, abs(distance) / speed) if distance else 0.0
+        cruise = max(abs(distance) / speed - ramp, 0.0)
+        self.profile = Trapezoid(math.copysign(speed, distance) if distance else 0.0, rest_s=0.0, ramp_up_s=ramp,
+                                 cruise_s=cruise, ramp_down_s=ramp, duration_s=2 * ramp + cruise + settle_s)
+        self.crane_target_m = crane_target_m
+        self.duration_s = self.profile.duration_s + 10.0      # the crane may take longer; done() decides
+
+    def commands(self, dt_s, t_s, m):
+        v = self.profile.velocity(t_s)
+        v_c = 0.0
+        if self.crane_target_m is not None and math.isfinite(m.x_c_m):
+            v_c = CRANE_HOLD_GAIN_PER_S * (self.crane_target_m - m.x_c_m)
+            v_c = max(-MOVE_SPEED_MPS, min(MOVE_SPEED_MPS, v_c))
+        return v, v_c, {"v_xd": v, "v_ar": 0.0, "force_filtered": m.force_N, "v_ac": v_c}
+
+    def done(self, t_s, m):
+        crane_ok = (self.crane_target_m is None or not math.isfinite(m.x_c_m)
+                    or abs(self.crane_target_m - m.x_c_m) < CRANE_HOLD_TOLERANCE_M)
+        return t_s >= self.profile.duration_s and crane_ok or t_s >= self.duration_s
+
+
+class HoldPhase:
+    """Robot holds, crane at zero speed (enabled): between trials and while waiting."""
+
+    def __init__(self, name: str, duration_s: float) -> None:
+        self.name = name
+        self.duration_s = duration_s
+
+    def commands(self, dt_s, t_s, m):
+        return 0.0, 0.0, {"v_xd": 0.0, "v_ar": 0.0, "force_filtered": m.force_N, "v_ac": 0.0}
+
+    def done(self, t_s, m):
+        return t_s >= self.duration_s
+
+
+class ControlRuntime:
+    """Hosts the controllers and the clients; runs phases on the real-time schedule."""
+
+    def __init__(self, suite: Suite, iiwa, crane, recorder, *, dead_emulators: Callable[[], tuple[str, ...]] | None = None,
+                 align_plant: Callable[[], None] | None = None, progress: Progress | None = None,
+                 method: str = "euler", spin_s: float = 0.0003) -> None:
+        self.suite = suite
+        self.iiwa = iiwa
+        self.crane = crane
+        self.rec = recorder
+        self.dead_emulators = dead_emulators or (lambda: ())
+        self.align_plant = align_plant
+        self.progress = progress
+        self.method = method
+        self.period_s = suite.period_s
+        self.spin_s = spin_s
+        self.m = Measurements()
+        self.robot_limiter = VelocityLimiter(suite.supervisor.max_robot_speed_mps)
+        self.crane_limiter = VelocityLimiter(suite.supervisor.max_crane_speed_mps)
+        self.crane_every = max(1, round(suite.crane_command_period_s / suite.period_s))
+        self.cycle = 0
+        self.x_cmd_m = math.nan
+        self.v_ac_sent = 0.0
+        self.crane_enabled = True
+
+    # --- connection ---------------------------------------------------------------------------------
+    def connect(self, timeout_s: float = 10.0) -> None:
+        """Wait for the robot's state stream and the crane's status; start holding the robot's pose."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self._drain(time.monotonic_ns())
+            if self.iiwa.latest is not None and self.m.last_crane_status_ns is not None:
+                break
+            if self.iiwa.latest is None:
+                time.sleep(0.005)
+                continue
+            self._send_crane(0.0, enable=True)
+            time.sleep(0.01)
+        else:
+            missing = [n for n, ok in (("robot state", self.iiwa.latest is not None),
+                                       ("crane status", self.m.last_crane_status_ns is not None)) if not ok]
+            raise ConnectionError(f"no {' and no '.join(missing)} within {timeout_s:g} s")
+        self.iiwa.reset_increments()      # start pose = FK of the measured joints
+        self.x_cmd_m = self.iiwa.commanded_pose().position_m[0]
+        self._record_udp_tx(self.iiwa.hold())
+        self.rec.event("info", f"connected: robot at x = {self.x_cmd_m:.4f} m, crane state {self.m.crane_state}")
+
+    # --- phases --------------------------------------------------------------------------------------
+    def run_trial(self, spec: TrialSpec) -> TrialOutcome:
+        if self.align_plant is not None:
+            self.align_plant()
+        self._reset_trial_measurements()
+        self.rec.trial_start(spec.name, spec.to_dict() | {"x_start_m": self.x_cmd_m, "period_s": self.period_s,
+                                                         "method": self.method})
+        outcome = self.run_phase(TrialPhase(self.suite, spec, self.method), trial=True)
+        self.rec.trial_end(spec.name, outcome.as_dict())
+        return outcome
+
+    def move_to_start(self) -> TrialOutcome:
+        """Robot to the suite's start x; crane held above where it was."""
+        x_from = self.x_cmd_m
+        crane_target = self.m.x_c_m + (self.suite.start_x_m - x_from) if math.isfinite(self.m.x_c_m) else None
+        return self.run_phase(MovePhase("move to start", x_from, self.suite.start_x_m, crane_target))
+
+    def hold(self, duration_s: float, name: str = "hold") -> TrialOutcome:
+        return self.run_phase(HoldPhase(name, duration_s))
+
+    def run_phase(self, phase: Phase, trial: bool = False) -> TrialOutcome:
+        dt = self.period_s
+        supervisor = Supervisor(self.suite.supervisor, dt)
+        scheduler = PeriodicScheduler(dt, self.spin_s)
+        rec, iiwa = self.rec, self.iiwa
+        next_progress = 0.0
+        t = 0.0
+        cycles = 0
+        stop: Stop | None = None
+        x_r0, x_c0 = self.m.x_r_m, self.m.x_c_m
+        # The caller keeps the garbage collector off for the whole suite (scheduler.GcPause).
+        scheduler.start()
+        while True:
+            wake: Wake = scheduler.wait()
+            now = wake.wake_ns
+            t = (wake.cycle) * dt
+            self._drain(now)
+            m = self.m
+            v_cmd, v_crane, extra = phase.commands(dt * (1 + wake.missed), t, m)
+            v_cmd = self.robot_limiter.step(dt, v_cmd)
+            v_crane = self.crane_limiter.step(dt, v_crane)
+            x_next = self.x_cmd_m + v_cmd * dt * (1 + wake.missed)
+            dead = self.dead_emulators() if cycles % 10 == 0 else ()
+            stop = supervisor.check(CycleInputs(now, m.force_N, v_cmd, x_next, v_crane, m.last_state_ns,
+                                                m.last_crane_status_ns, m.crane_faults, m.crane_fault_names,
+                                                dead))
+            if stop is None:
+                self._record_udp_tx(iiwa.send_increment(x_next - self.x_cmd_m))
+                self.x_cmd_m = x_next
+                if self.cycle % self.crane_every == 0:
+                    self._send_crane(v_crane, enable=True)
+                    self.v_ac_sent = v_crane
+            else:
+                v_cmd = 0.0
+            rec.cycle(now, self.cycle, t, extra["v_xd"], extra["v_ar"], v_cmd, self.x_cmd_m, m.x_r_m,
+                      m.v_xr_mps, m.force_N, extra["force_filtered"], extra["v_ac"], self.v_ac_sent, m.x_c_m,
+                      m.v_c_mps, (now - m.last_state_ns) / 1e9 if m.last_state_ns else math.nan,
+                      m.crane_state, m.crane_faults, int(stop.code) if stop else 0)
+            compute_ns = time.monotonic_ns() - now
+            overrun = compute_ns > scheduler.period_ns or wake.missed > 0
+            rec.timing(self.cycle, wake.scheduled_ns, now, compute_ns, int(overrun))
+            self.cycle += 1 + wake.missed
+            cycles += 1
+            if stop is not None:
+                break
+            if phase.done(t, m):
+                break
+            if self.progress is not None and t >= next_progress and \
+                    scheduler.time_to_next_deadline_ns() > 0.6 * scheduler.period_ns:
+                next_progress = t + PROGRESS_PERIOD_S
+                self.progress.update(phase.name, t, phase.duration_s,
+                                     f"F {m.force_N:6.1f} N  v_xr {m.v_xr_mps:+.3f}  v_c {m.v_c_mps:+.3f} m/s")
+        if stop is not None:
+            self.safe_stop(stop)
+        outcome = TrialOutcome(phase.name, stop is None, int(stop.code) if stop else 0, stop.reason if stop else "",
+                               t, cycles, scheduler.overruns,
+                               {"x_r_travel_m": self.m.x_r_m - x_r0, "x_c_travel_m": self.m.x_c_m - x_c0})
+        if stop is not None:
+            self.rec.event("error", f"{phase.name}: supervisor stop: {stop.reason}", stop_code=int(stop.code))
+        return outcome
+
+    # --- safety ----------------------------------------------------------------------------------------
+    def safe_stop(self, stop: Stop) -> None:
+        """Robot holds its last commanded pose; crane to zero, then disabled."""
+        for _ in range(5):
+            try:
+                self._record_udp_tx(self.iiwa.hold())
+            except OSError:
+                pass
+            self._send_crane(0.0, enable=True)
+            time.sleep(self.suite.crane_command_period_s)
+        self._send_crane(0.0, enable=False)
+        self.crane_enabled = False
+        self.v_ac_sent = 0.0
+
+    def reenable_crane(self) -> None:
+        """An enable edge (low, then high) clears a latched PLC fault."""
+        self._send_crane(0.0, enable=False)
+        time.sleep(self.suite.crane_command_period_s)
+        self._send_crane(0.0, enable=True)
+        self.crane_enabled = True
+
+    # --- I/O -------------------------------------------------------------------------------------------
+    def _reset_trial_measurements(self) -> None:
+        self.robot_limiter.reset()
+        self.crane_limiter.reset()
+
+    def _drain(self, now_ns: int) -> None:
+        m = self.m
+        for received in self.iiwa.poll():
+            self.rec.wire("/wire/udp/rx", received.t_ns, received.source[1], received.payload)
+            x = float(self.iiwa.measured_position_m()[0]) if received is self.iiwa.latest else None
+            if x is None:
+                continue
+            if m._prev_state is not None:
+                t_prev, x_prev = m._prev_state
+                dt = (received.t_ns - t_prev) / 1e9
+                if dt > 1e-4:
+                    m.v_xr_mps = (x - x_prev) / dt
+            m._prev_state = (received.t_ns, x)
+            m.x_r_m = x
+            m.force_N = self.iiwa.measured_force_N()
+            m.last_state_ns = received.t_ns
+        for frame in self.crane.poll():
+            self.rec.wire("/wire/can/rx", frame.t_ns, frame.can_id, frame.data)
+        status = self.crane.latest_status
+        if status is not None and self.crane.latest_status_ns is not None:
+            m.last_crane_status_ns = self.crane.latest_status_ns
+            m.crane_state = int(status.state)
+            m.crane_faults = int(status.faults)
+            m.crane_fault_names = (status.faults.name or str(status.faults)) if status.faults else ""
+        x_c = self.crane.latest_trolley_m
+        if x_c is not None and self.crane.latest_position_ns is not None:
+            t_c = self.crane.latest_position_ns
+            if m._prev_crane is not None and t_c != m._prev_crane[0]:
+                dt = (t_c - m._prev_crane[0]) / 1e9
+                if dt > 1e-4:
+                    m.v_c_mps = (x_c - m._prev_crane[1]) / dt
+            if m._prev_crane is None or t_c != m._prev_crane[0]:
+                m._prev_crane = (t_c, x_c)
+            m.x_c_m = x_c
+
+    def _send_crane(self, v_mps: float, enable: bool) -> None:
+        sent = self.crane.send_command(v_mps, enable=enable)
+        self.rec.wire("/wire/can/tx", sent.t_ns, sent.can_id, sent.data)
+
+    def _record_udp_tx(self, sent) -> None:
+        self.rec.wire("/wire/udp/tx", sent.t_ns, self.iiwa.robot[1], sent.payload)

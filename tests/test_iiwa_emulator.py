@@ -1,0 +1,403 @@
+"""iiwa emulator: configuration and servo units, then end-to-end as a subprocess over real sockets.
+
+The subprocess tests talk to the emulator with plain ``socket`` + ``struct`` (not the codec), UDP ports
+31200-31299, Zenoh base ports 17000-17090, benches ``iiwa-test-*``.  Figures (state period, lag,
+force noise) are printed (run with ``-s``), not asserted tightly.
+"""
+
+import json
+import math
+import socket
+import struct
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from rcbench.controllers import kinematics as kin
+from rcbench.emulators import iiwa as emu
+from rcbench.emulators.iiwa import CartesianServo, IiwaConfig
+from rcbench.protocols.backplane import CONTACT_FORCE, WIRE_EVENT, BackplaneConfig, open_session
+from rcbench.protocols.iiwa import HOME_POSE
+
+DOWN = kin.euler_zyx_to_matrix(math.pi, 0.0, math.pi)
+HOME_P = np.array(HOME_POSE.position_m)
+
+
+# --- units (no processes) ---------------------------------------------------------------------------
+
+def test_packaged_toml_is_the_dataclass_defaults():
+    assert IiwaConfig.from_toml() == IiwaConfig()
+    assert IiwaConfig().resolved_state_period_s == 0.036
+    assert IiwaConfig(profile="fast").resolved_state_period_s == 0.004
+    assert IiwaConfig().resolved_servo_tau_s == pytest.approx(0.020)
+    assert IiwaConfig(servo="smartservo").resolved_servo_tau_s == pytest.approx(0.0025)
+    assert IiwaConfig().no_command_timeout_s == 10.0
+
+
+@pytest.mark.parametrize("data,key", [({"bogus": 1}, "bogus"), ({"profile": "turbo"}, "profile"),
+                                      ({"command_port": 0}, "command_port"), ({"bind": "localhost"}, "bind"),
+                                      ({"max_step_mm": -1.0}, "max_step_mm"),
+                                      ({"joint_torque_bias_Nm": [1.0, 2.0]}, "joint_torque_bias_Nm"),
+                                      ({"faults": {"loss_pct": 150}}, "loss_pct")])
+def test_config_errors_name_the_key(data, key):
+    with pytest.raises(ValueError, match=key):
+        IiwaConfig.from_dict(data, "test.toml")
+
+
+def test_flags_override_the_toml():
+    parser = __import__("argparse").ArgumentParser()
+    emu.add_arguments(parser)
+    args = parser.parse_args(["--profile", "fast", "--servo", "smartservo", "--command-port", "31299",
+                              "--force-noise-nm", "0.7", "--loss-pct", "5", "--freeze"])
+    config = emu.config_from_args(args)
+    assert (config.profile, config.servo, config.command_port, config.joint_torque_noise_Nm) == \
+        ("fast", "smartservo", 31299, 0.7)
+    assert config.faults.loss_pct == 5.0 and config.faults.freeze
+    assert config.state_port == 30008     # untouched: the TOML's value
+
+
+def _servo(tau=0.02, vmax=0.5, amax=5.0):
+    return CartesianServo(HOME_P, DOWN, tau, vmax, amax, 1.0)
+
+
+def test_servo_is_a_first_order_lag_for_small_steps():
+    servo = _servo(amax=1e6)   # no acceleration limit: pure first-order lag
+    servo.set_target(HOME_P + [0.002, 0, 0], DOWN)
+    for _ in range(20):        # one tau at 1 ms
+        servo.step(0.001)
+    assert servo.position_m[0] - HOME_P[0] == pytest.approx(0.002 * (1 - math.exp(-1)), rel=1e-6)
+
+
+def test_servo_limits_speed_and_acceleration_without_overshoot():
+    servo = _servo(vmax=0.2, amax=2.0)
+    servo.set_target(HOME_P + [0.02, 0, 0], DOWN)
+    speeds, accels, last_v = [], [], 0.0
+    for _ in range(500):
+        servo.step(0.001)
+        v = servo.velocity_mps[0]
+        speeds.append(v)
+        accels.append((v - last_v) / 0.001)
+        last_v = v
+        assert servo.position_m[0] <= HOME_P[0] + 0.02 + 1e-9
+    assert max(speeds) <= 0.2 + 1e-12
+    assert max(abs(a) for a in accels) <= 2.0 + 1e-9
+    assert servo.position_m[0] == pytest.approx(HOME_P[0] + 0.02, abs=1e-5)
+
+
+def test_servo_rotates_towards_the_target_orientation():
+    servo = _servo()
+    target = DOWN @ kin.rot_z(0.05)
+    servo.set_target(HOME_P, target)
+    for _ in range(300):
+        servo.step(0.001)
+    assert kin.rotation_angle_between(servo.rotation, target) < 1e-4
+
+
+def test_wrench_estimate_inverts_the_joint_torques_with_the_sign_rule():
+    q = kin.DEFAULT_SEED
+    torques = emu.external_torques_Nm(q, np.array([20.0, 0.0, 0.0]))   # robot pushes the payload along +x
+    wrench = emu.estimate_wrench(q, torques)
+    assert wrench == pytest.approx([-20.0, 0, 0, 0, 0, 0], abs=1e-9)      # reads Fx < 0
+    assert torques == pytest.approx(kin.jacobian(q)[0] * -20.0)
+
+
+def test_gravity_torques_of_the_horizontal_arm():
+    q = np.array([0, math.pi / 2, 0, 0, 0, 0, 0])
+    tau = emu.gravity_torques_Nm(q)
+    # links 2..7 lie along +x from the shoulder; holding them takes torque about +y = -sum(m g x)
+    seg = [(0.0, 0.0), (0.0, 0.42), (0.42, 0.42), (0.42, 0.82), (0.82, 0.82), (0.82, 0.946)]
+    expected = -sum(m * 9.81 * (a + b) / 2 for m, (a, b) in zip(emu.LINK_MASSES_KG[1:], seg))
+    assert tau[1] == pytest.approx(expected)
+    assert tau[0] == pytest.approx(0.0) and tau[2] == pytest.approx(0.0)
+    assert emu.gravity_torques_Nm(np.zeros(7)) == pytest.approx(np.zeros(7), abs=1e-12)
+
+
+# --- end to end -------------------------------------------------------------------------------------
+
+class Running:
+    def __init__(self, tag, udp_base, zenoh_base, *extra):
+        self.bench = f"iiwa-test-{tag}"
+        self.robot = ("127.0.0.1", udp_base)
+        self.pc = ("127.0.0.1", udp_base + 1)
+        self.zenoh_base = zenoh_base
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(self.pc)
+        self.sock.settimeout(3.0)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "rcbench.emulators.iiwa", "--bench", self.bench, "--base-port", str(zenoh_base),
+             "--command-port", str(udp_base), "--state-port", str(udp_base + 1), *extra],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+    def recv_state(self):
+        data, source = self.sock.recvfrom(4096)
+        return time.monotonic_ns(), data, source
+
+    def latest_state(self):
+        """Drain what queued up in the socket and return the newest state datagram."""
+        data = self.recv_state()[1]
+        self.sock.setblocking(False)
+        try:
+            while True:
+                data = self.sock.recvfrom(4096)[0]
+        except BlockingIOError:
+            pass
+        finally:
+            self.sock.settimeout(3.0)
+        return data
+
+    def send(self, payload):
+        self.sock.sendto(payload, self.robot)
+
+    def close(self):
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.sock.close()
+
+
+@pytest.fixture
+def start_emulator():
+    running = []
+
+    def start(*args):
+        r = Running(*args)
+        running.append(r)
+        return r
+
+    yield start
+    for r in running:
+        r.close()
+
+
+def joints_fk(data):
+    values = struct.unpack("<27d", data)
+    return kin.forward(values[0:7])
+
+
+def command(x_mm, y_mm=HOME_POSE.y_mm, z_mm=HOME_POSE.z_mm, abc=HOME_POSE.abc_rad):
+    return struct.pack("<6d", x_mm, y_mm, z_mm, *abc)
+
+
+def period_stats(stamps_ns):
+    d = np.diff(np.array(stamps_ns)) / 1e6
+    return d.mean(), np.percentile(np.abs(d - d.mean()), 99), d.max()
+
+
+@pytest.mark.slow
+def test_home_state_step_response_and_stock_period(start_emulator):
+    r = start_emulator("stock", 31200, 17000)
+    t, data, source = r.recv_state()
+    assert len(data) == 216 and source == r.robot       # state leaves from the robot's address
+    p, rot = joints_fk(data)
+    assert p == pytest.approx(HOME_P, abs=1e-6)
+    assert rot == pytest.approx(DOWN, abs=1e-9)
+    stamps = [t]
+    while len(stamps) < 30:
+        stamps.append(r.recv_state()[0])
+    mean, p99, worst = period_stats(stamps)
+    print(f"\nstock state period: mean {mean:.2f} ms, p99 |jitter| {p99:.2f} ms, max {worst:.2f} ms")
+    assert 35.0 < mean < 40.0
+
+    # +5 mm step in x, commanded at 100 Hz; record the flange x from the joints in each state
+    target = HOME_POSE.x_mm + 5.0
+    t0 = time.monotonic_ns()
+    trace = []
+    next_send = t0
+    r.sock.settimeout(0.005)
+    while time.monotonic_ns() - t0 < 0.6e9:
+        if time.monotonic_ns() >= next_send:
+            r.send(command(target))
+            next_send += 10_000_000
+        try:
+            t, data, _ = r.recv_state()
+        except socket.timeout:
+            continue
+        trace.append(((t - t0) / 1e9, joints_fk(data)[0][0] * 1000.0 - HOME_POSE.x_mm))
+    xs = np.array([x for _, x in trace])
+    assert trace[0][0] < 0.045 and xs[0] < 4.5          # the first state after the command: not there yet
+    assert xs[-1] == pytest.approx(5.0, abs=0.05)       # settles on the command
+    assert np.all(np.diff(xs) > -1e-6) and xs.max() < 5.0 + 1e-6   # monotonic, no overshoot
+    # apparent first-order time constant from each sample on the way (includes wire and tick delays)
+    taus = [-t / math.log(1 - x / 5.0) for t, x in trace if 0.05 < x < 4.95]
+    print(f"5 mm step (DirectServo, stock state): apparent tau {np.median(taus) * 1000:.1f} ms "
+          f"(samples at {[round(t * 1000) for t, _ in trace[:4]]} ms: {[round(x, 2) for x in xs[:4]]} mm)")
+
+
+@pytest.mark.slow
+def test_fast_profile_period_and_force_sign(start_emulator):
+    r = start_emulator("fast", 31210, 17010, "--profile", "fast", "--servo", "smartservo")
+    stamps = [r.recv_state()[0] for _ in range(200)]
+    mean, p99, worst = period_stats(stamps)
+    print(f"\nfast state period: mean {mean:.2f} ms, p99 |jitter| {p99:.2f} ms, max {worst:.2f} ms")
+    assert 3.5 < mean < 6.0
+
+    # step lag at the fast state rate (SmartServo)
+    target = HOME_POSE.x_mm + 3.0
+    t0 = time.monotonic_ns()
+    r.send(command(target))
+    t63 = None
+    while time.monotonic_ns() - t0 < 0.3e9:
+        t, data, _ = r.recv_state()
+        x = joints_fk(data)[0][0] * 1000 - HOME_POSE.x_mm
+        if t63 is None and x >= 3.0 * (1 - math.exp(-1)):
+            t63 = (t - t0) / 1e9
+    assert t63 is not None
+    print(f"3 mm step (SmartServo, fast state): 63 % reached after {t63 * 1000:.1f} ms")
+
+    # the plant says the robot pushes the payload along +x with 25 N
+    session = open_session(BackplaneConfig(r.bench, 17010), None)
+    try:
+        pub = session.declare_publisher(session_keys(r.bench).contact_force)
+        fx = []
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and len(fx) < 300:
+            pub.put(CONTACT_FORCE.pack(time.monotonic_ns(), 25.0, 0.0, 0.0))
+            r.send(command(target))     # keep the watchdog fed
+            t, data, _ = r.recv_state()
+            values = struct.unpack("<27d", data)
+            if values[21] < -10.0:      # the force has arrived
+                fx.append(values[21])
+                ext = np.array(values[14:21])
+    finally:
+        session.close()
+    fx = np.array(fx)
+    assert len(fx) >= 100
+    assert fx.mean() == pytest.approx(-25.0, abs=1.0)        # ON the robot: Fx < 0
+    assert fx.std() > 0.0                                    # noisy estimate
+    q = np.array(values[0:7])
+    assert ext == pytest.approx(kin.jacobian(q)[0] * -25.0, abs=3.0)   # Jᵀ·w plus 0.3 Nm noise
+    print(f"wrench estimate at 25 N, 0.3 Nm joint noise: Fx mean {fx.mean():.2f} N, std {fx.std():.2f} N")
+
+
+def session_keys(bench):
+    return BackplaneConfig(bench).keys
+
+
+@pytest.mark.slow
+def test_malformed_flood_is_ignored_counted_and_causes_no_motion(start_emulator):
+    r = start_emulator("flood", 31220, 17020, "--profile", "fast")
+    session = open_session(BackplaneConfig(r.bench, 17020), None)
+    import zenoh
+    try:
+        keys = session_keys(r.bench)
+        status_sub = session.declare_subscriber(keys.status("iiwa"), zenoh.handlers.RingChannel(1))
+        rx_sub = session.declare_subscriber(keys.wire_rx("iiwa"), zenoh.handlers.FifoChannel(4096))
+        r.recv_state()
+        time.sleep(0.5)       # let the Zenoh subscribers connect
+        sent = 0
+        for n in range(301):
+            if n != 48:
+                r.send(bytes(n))
+                sent += 1
+            if n % 100 == 99:
+                time.sleep(0.01)   # a flood, but within the socket buffer (the count must be exact)
+        for i in range(6):
+            for bad in (math.nan, math.inf, -math.inf):
+                values = list(HOME_POSE.as_tuple())
+                values[i] = bad
+                r.send(struct.pack("<6d", *values))
+        r.send(command(HOME_POSE.x_mm + 100.0))      # a 100 mm jump: refused
+        r.send(command(1500.0))                       # unreachable and a jump
+        time.sleep(0.3)
+        p, _ = joints_fk(r.latest_state())
+        assert p == pytest.approx(HOME_P, abs=1e-6)   # no motion
+        time.sleep(0.3)
+        status = json.loads(bytes(status_sub.try_recv().payload.to_bytes()))
+        assert r.proc.poll() is None
+        verdicts = status["rx_verdicts"]
+        assert verdicts["wrong_length"] == 300 and verdicts["non_finite"] == 18
+        assert verdicts["step_too_large"] == 2 and verdicts["valid"] == 0
+        assert status["connected"] is False
+        events = []
+        while (s := rx_sub.try_recv()) is not None:
+            events.append(WIRE_EVENT.unpack(bytes(s.payload.to_bytes())))
+        assert len(events) == 320
+        assert {e[4] for e in events} == {1, 2, 4}
+        assert sorted(e[2] for e in events if e[4] == 1) == [n for n in range(301) if n != 48]
+        # and a valid command is still taken after the flood
+        r.send(command(HOME_POSE.x_mm, z_mm=HOME_POSE.z_mm, abc=(math.pi, 0.0, math.pi)))
+        time.sleep(0.3)
+        status = json.loads(bytes(status_sub.try_recv().payload.to_bytes()))
+        assert status["rx_verdicts"]["valid"] == 1 and status["connected"] is True
+    finally:
+        session.close()
+
+
+@pytest.mark.slow
+def test_unreachable_command_is_refused(start_emulator):
+    # with the jump limit out of the way, a pose beyond the reach is refused as unreachable
+    r = start_emulator("reach", 31230, 17030, "--profile", "fast", "--max-step-mm", "1000")
+    r.recv_state()
+    r.send(command(1200.0))
+    time.sleep(0.2)
+    p, _ = joints_fk(r.latest_state())
+    assert p == pytest.approx(HOME_P, abs=1e-6)
+    time.sleep(0.2)
+    r.send(command(HOME_POSE.x_mm + 1.0))
+    time.sleep(0.3)
+    p, _ = joints_fk(r.latest_state())
+    assert p[0] * 1000 == pytest.approx(HOME_POSE.x_mm + 1.0, abs=0.05)   # refused, then the valid one
+    r.proc.terminate()
+    r.proc.wait(5)
+    assert '"verdict": "unreachable"' in r.proc.stderr.read().decode()
+
+
+@pytest.mark.slow
+def test_no_command_watchdog_shortened(start_emulator):
+    r = start_emulator("wd", 31240, 17040, "--no-command-timeout-s", "1.0")
+    r.recv_state()
+    t0 = time.monotonic()
+    for _ in range(5):                # connect, then fall silent
+        r.send(command(HOME_POSE.x_mm))
+        time.sleep(0.1)
+    rc = r.proc.wait(10)
+    elapsed = time.monotonic() - t0
+    assert rc == 3
+    assert 1.0 < elapsed < 4.0
+    stderr = r.proc.stderr.read().decode()
+    assert "no_command_timeout" in stderr and "first valid command" in stderr
+
+
+@pytest.mark.slow
+def test_no_command_watchdog_default_10_s_from_start(start_emulator):
+    r = start_emulator("wd10", 31250, 17050)
+    r.recv_state()
+    t0 = time.monotonic()
+    rc = r.proc.wait(20)
+    elapsed = time.monotonic() - t0
+    assert rc == 3
+    assert 9.0 < elapsed < 11.0
+    assert '"connected": false' in r.proc.stderr.read().decode()
+
+
+@pytest.mark.slow
+def test_state_loss_fault(start_emulator):
+    r = start_emulator("loss", 31260, 17060, "--profile", "fast", "--loss-pct", "50")
+    r.recv_state()
+    t0 = time.monotonic()
+    n = 0
+    r.sock.settimeout(0.1)
+    while time.monotonic() - t0 < 1.0:
+        try:
+            r.recv_state()
+            n += 1
+        except socket.timeout:
+            pass
+    print(f"\n50 % loss: {n} states in 1 s (~{1000 / 4.1:.0f} without loss)")
+    assert 60 < n < 190
+
+
+@pytest.mark.slow
+def test_help_and_bad_flag():
+    out = subprocess.run([sys.executable, "-m", "rcbench.emulators.iiwa", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "--profile" in out.stdout and "--loss-pct" in out.stdout
+    out = subprocess.run([sys.executable, "-m", "rcbench.emulators.iiwa", "--loss-pct", "120"],
+                         capture_output=True, text=True, timeout=20)
+    assert out.returncode == 2 and "loss_pct" in out.stderr

@@ -1,0 +1,248 @@
+"""The emulator launcher (`rcbench emulate`, EmulatorSet) and `rcbench fault`."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import selectors
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from rcbench.emulators import fault_cmd, launcher
+from rcbench.emulators.launcher import EmulatorSet, EmulatorStartError
+from rcbench.protocols.backplane import BackplaneConfig
+
+PYTHON = sys.executable
+
+
+def _pid_running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie still answers kill(0); look at its state
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _read_line_containing(proc: subprocess.Popen, text: str, timeout_s: float) -> str:
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    deadline = time.monotonic() + timeout_s
+    seen = []
+    while time.monotonic() < deadline:
+        if sel.select(timeout=0.2):
+            line = proc.stdout.readline()
+            if not line:
+                break
+            seen.append(line)
+            if text in line:
+                return line
+    raise AssertionError(f"no line with {text!r} in {seen!r}")
+
+
+# --- pure parts --------------------------------------------------------------------------------------
+
+def _cli_args(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    launcher.add_arguments(parser)
+    return parser.parse_args(argv)
+
+
+def test_cli_pass_through_is_generic():
+    args = _cli_args(["all", "--loss-pct", "5", "--freeze", "--profile", "fast", "--channel", "vcan0",
+                      "--plant-args", "--mass-kg 12 --contact grip", "--crane-args", "--foo 'a b'"])
+    extra = launcher.extra_args_from_cli(args, ["plant", "iiwa", "crane"])
+    faults = ["--loss-pct", "5.0", "--freeze"]
+    assert extra["plant"] == [*faults, "--mass-kg", "12", "--contact", "grip"]
+    assert extra["iiwa"] == [*faults, "--profile", "fast"]
+    assert extra["crane"] == [*faults, "--channel", "vcan0", "--foo", "a b"]
+    emulators = EmulatorSet(BackplaneConfig("plant-test-cmd", 17290), ["plant"], {"plant": ["--x"]})
+    assert emulators.command("plant") == [PYTHON, "-m", "rcbench.emulators.plant", "--bench", "plant-test-cmd",
+                                          "--base-port", "17290", "--x"]
+
+
+def test_cli_rejects_bad_fault_flags_before_starting_anything():
+    with pytest.raises(ValueError, match="loss_pct"):
+        launcher.extra_args_from_cli(_cli_args(["plant", "--loss-pct", "120"]), ["plant"])
+
+
+def test_emulator_set_argument_errors():
+    with pytest.raises(ValueError, match="no emulator"):
+        EmulatorSet(BackplaneConfig("plant-test-x", 17290), [])
+    with pytest.raises(ValueError, match=r"not started: \['crane'\]"):
+        EmulatorSet(BackplaneConfig("plant-test-x", 17290), ["plant"], {"crane": []})
+
+
+def test_missing_emulator_module_is_a_clear_error(tmp_path):
+    emulators = EmulatorSet(BackplaneConfig("plant-test-missing", 17290), ["nosuch"], log_dir=tmp_path)
+    with pytest.raises(EmulatorStartError, match=r"emulator 'nosuch': no module rcbench\.emulators\.nosuch"):
+        emulators.start(timeout_s=2.0)
+    assert emulators.processes == {}
+
+
+@pytest.mark.parametrize("assignments, expected", [
+    (["loss_pct=5", "delay_s=0.01"], {"loss_pct": 5.0, "delay_s": 0.01}),
+    (["estop=true"], {"estop": True}),
+    (["freeze=off", "force_bias_N=-2"], {"freeze": False, "force_bias_N": -2.0}),
+])
+def test_fault_assignments_parse(assignments, expected):
+    assert fault_cmd.parse_assignments(assignments) == expected
+
+
+@pytest.mark.parametrize("assignments, match", [
+    (["loss"], "expected key=value"),
+    (["loss_pct="], "expected key=value"),
+    (["lossy=5"], "unknown fault setting 'lossy'"),
+    (["loss_pct=lots"], "loss_pct: expected a number"),
+    (["loss_pct=120"], "loss_pct: a percentage <= 100"),
+    (["delay_s=-1"], "delay_s: must be >= 0"),
+    (["estop=maybe"], "estop: expected true/false"),
+])
+def test_fault_assignments_rejected(assignments, match):
+    with pytest.raises(ValueError, match=match):
+        fault_cmd.parse_assignments(assignments)
+
+
+# --- real processes ----------------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_rcbench_emulate_plant_comes_alive_and_stops_on_sigint(tmp_path):
+    proc = subprocess.Popen(
+        [PYTHON, "-m", "rcbench", "emulate", "plant", "--bench", "plant-test-emulate", "--base-port", "17250",
+         "--log-dir", str(tmp_path), "--plant-args", "--mass-kg 12"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = _read_line_containing(proc, "plant: alive", 20.0)
+        child_pid = int(line.split("pid ")[1].split(",")[0])
+        assert _pid_running(child_pid)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert "plant: exited with code 0" in out
+    assert not _pid_running(child_pid)
+    log = (tmp_path / "plant.log").read_text()
+    assert "SIGINT received" in log and '"mass_kg": 12.0' in log
+
+
+@pytest.mark.slow
+def test_emulator_set_alive_kill_and_stop(tmp_path):
+    emulators = EmulatorSet(BackplaneConfig("plant-test-set", 17260), ["plant"], log_dir=tmp_path)
+    with emulators:
+        assert emulators.alive() == {"plant": True}
+        assert emulators.exit_codes() == {"plant": None}
+        assert emulators.kill("plant") == -signal.SIGKILL
+        deadline = time.monotonic() + 5
+        while emulators.alive()["plant"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert emulators.alive() == {"plant": False}
+    assert emulators.exit_codes() == {"plant": -signal.SIGKILL}
+
+
+@pytest.mark.slow
+def test_emulator_that_exits_early_is_named_with_its_log(tmp_path):
+    # rcbench.emulators.faults is importable but is no emulator: it exits at once, no token
+    emulators = EmulatorSet(BackplaneConfig("plant-test-early", 17290), ["faults"], log_dir=tmp_path)
+    with pytest.raises(EmulatorStartError, match=r"emulator 'faults' exited with code 0 before coming up"):
+        emulators.start(timeout_s=10.0)
+
+
+@pytest.mark.slow
+def test_emulator_not_alive_in_time_is_named(tmp_path):
+    # the plant declares its token on another bench, so this set never sees it
+    emulators = EmulatorSet(BackplaneConfig("plant-test-timeout", 17270), ["plant"],
+                            {"plant": ["--bench", "plant-test-elsewhere"]}, log_dir=tmp_path)
+    started = time.monotonic()
+    with pytest.raises(EmulatorStartError) as info:
+        emulators.start(timeout_s=3.0)
+    assert time.monotonic() - started < 10
+    message = str(info.value)
+    assert "['plant'] not alive after 3 s" in message and "plant emulator up" in message
+    assert emulators.exit_codes()["plant"] is not None        # stopped on the way out
+
+
+@pytest.mark.slow
+def test_rcbench_fault_sets_freeze_live(tmp_path):
+    bench, port = "plant-test-fault", "17280"
+    with EmulatorSet(BackplaneConfig(bench, int(port)), ["plant"], log_dir=tmp_path) as emulators:
+        result = subprocess.run([PYTHON, "-m", "rcbench", "fault", "plant", "freeze=true",
+                                 "--bench", bench, "--base-port", port],
+                                capture_output=True, text=True, timeout=20)
+        assert result.returncode == 0, result.stderr
+        assert 'plant: active faults {"freeze": true}' in result.stdout
+        assert emulators.alive() == {"plant": True}             # frozen, token kept
+        result = subprocess.run([PYTHON, "-m", "rcbench", "fault", "plant", "--clear",
+                                 "--bench", bench, "--base-port", port],
+                                capture_output=True, text=True, timeout=20)
+        assert result.returncode == 0 and "active faults {}" in result.stdout
+        # a bad setting never leaves the command
+        result = subprocess.run([PYTHON, "-m", "rcbench", "fault", "plant", "lossy=3",
+                                 "--bench", bench, "--base-port", port],
+                                capture_output=True, text=True, timeout=20)
+        assert result.returncode == 2 and "unknown fault setting 'lossy'" in result.stderr
+    assert "faults changed" in (tmp_path / "plant.log").read_text()
+
+
+@pytest.mark.slow
+def test_rcbench_fault_on_absent_emulator_says_so():
+    result = subprocess.run([PYTHON, "-m", "rcbench", "fault", "crane", "estop=true", "--bench", "plant-test-none",
+                             "--base-port", "17290", "--timeout-s", "1"],
+                            capture_output=True, text=True, timeout=20)
+    assert result.returncode == 1
+    assert "emulator 'crane' is not alive on bench 'plant-test-none'" in result.stderr
+
+
+@pytest.mark.slow
+def test_rcbench_emulate_all_wires_the_bench_together(tmp_path):
+    """iiwa + crane + plant: the plant aligns on their positions and publishes the force at ~1 kHz."""
+    import zenoh
+
+    from rcbench.protocols.backplane import CONTACT_FORCE, PLANT_TRUTH, open_session
+
+    bench, port = "plant-test-all", 17290
+    proc = subprocess.Popen(
+        [PYTHON, "-m", "rcbench", "emulate", "all", "--bench", bench, "--base-port", str(port),
+         "--log-dir", str(tmp_path), "--iiwa-args", "--command-port 32000 --state-port 32001 --no-command-timeout-s 120",
+         "--crane-args", "--channel udp_multicast:239.74.163.2:43300"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    session = None
+    try:
+        for name in ("plant", "iiwa", "crane"):
+            _read_line_containing(proc, f"{name}: alive", 30.0)
+        backplane = BackplaneConfig(bench, port)
+        session = open_session(backplane, None)
+        forces = session.declare_subscriber(backplane.keys.contact_force, zenoh.handlers.FifoChannel(10_000))
+        truths = session.declare_subscriber(backplane.keys.plant_truth, zenoh.handlers.FifoChannel(10_000))
+        time.sleep(1.0)
+        received = []
+        while (sample := forces.try_recv()) is not None:
+            received.append(CONTACT_FORCE.unpack(sample.payload.to_bytes()))
+        truth = None
+        while (sample := truths.try_recv()) is not None:
+            truth = PLANT_TRUTH.unpack(sample.payload.to_bytes())
+        assert len(received) > 500
+        assert all(f[1] == 0.0 for f in received)             # aligned, nobody moves: no force
+        assert truth is not None and truth[-1] == 1           # in contact
+        assert truth[1] == pytest.approx(truth[6])            # payload surface under the ee after align
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if session is not None:
+            session.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    for name in ("plant", "iiwa", "crane"):
+        assert f"{name}: exited with code 0" in out
