@@ -11,7 +11,8 @@ What it does each 1 ms tick:
    low -> STOPPING -> READY at standstill; no valid command for ``watchdog_periods`` command periods
    while REMOTE_ACTIVE -> latch WATCHDOG; the ``estop`` fault -> latch ESTOP.  A latched fault
    makes every axis ramp to zero at its deceleration limit (STOPPING, then FAULT at standstill);
-   clearing needs Enable low, then high (and the e-stop released), which resumes REMOTE_ACTIVE;
+   clearing needs a rising edge of Enable (low, then high) in FAULT with the e-stop released, which
+   resumes REMOTE_ACTIVE (an edge at any other time is consumed, so nothing restarts by itself);
 3. integrates the drive model per axis: requests clamped to +-100 % of rated speed (flagged),
    a ramp generator at the acceleration/deceleration limits, a first-order velocity lag tau_c,
    the position integral; travel limit switches stop motion into the limit;
@@ -367,9 +368,9 @@ class CraneEmulator(Emulator):
     def status(self) -> dict[str, Any]:
         return {
             "state": self.state.name,
-            "faults": _flag_names(self.reported_faults()),
-            "latched": _flag_names(self.latched),
-            "limits": _flag_names(self.limits()),
+            "fault_bits": _flag_names(self.reported_faults()),   # ("faults" is the base's injected faults)
+            "latched_bits": _flag_names(self.latched),
+            "limit_bits": _flag_names(self.limits()),
             "enable": self._enable,
             "channel": self.config.channel,
             "position_m": {a: round(d.x_m, 6) for a, d in self.drives.items()},
@@ -504,10 +505,17 @@ class CraneEmulator(Emulator):
         if self.latched:
             if not command.enable:
                 self._enable_low_seen = True
-            elif self._enable_low_seen and self.state == CraneState.FAULT and not self.faults.estop:
-                cleared, self.latched, self._enable_low_seen = self.latched, FaultBits.NONE, False
-                self.event("info", "latched fault cleared by Enable low -> high", cleared=_flag_names(cleared))
-                self._set_state(CraneState.REMOTE_ACTIVE, "fault cleared, Enable high")
+            elif self._enable_low_seen:
+                # The rising edge is consumed whether or not it clears: releasing the e-stop (or
+                # reaching standstill) with Enable held high must not restart motion by itself.
+                self._enable_low_seen = False
+                if self.state == CraneState.FAULT and not self.faults.estop:
+                    cleared, self.latched = self.latched, FaultBits.NONE
+                    self.event("info", "latched fault cleared by Enable low -> high", cleared=_flag_names(cleared))
+                    self._set_state(CraneState.REMOTE_ACTIVE, "fault cleared, Enable high")
+                else:
+                    why = "e-stop still open" if self.faults.estop else "not yet at standstill"
+                    self.event("warning", f"Enable edge ignored: {why}; repeat Enable low -> high")
             return
         if command.enable and self.state in (CraneState.READY, CraneState.STOPPING):
             self._set_state(CraneState.REMOTE_ACTIVE, "Enable high")
@@ -656,10 +664,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    import can
+
     try:
         return run(args)
     except (ValueError, FileNotFoundError) as exc:
         print(f"crane emulator: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    except (OSError, can.CanError) as exc:    # e.g. socketcan interface absent
+        print(f"crane emulator: cannot open CAN channel: {exc}", file=sys.stderr, flush=True)
         return 2
 
 

@@ -189,9 +189,15 @@ class CartesianServo:
     """First-order lag of the flange towards a target pose, with speed/acceleration limits.
 
     Position: v_des = e·(1 − exp(−dt/tau))/dt (the exact first-order step), capped at ``max_speed`` and
-    at the braking speed (≈ sqrt(2·a_max·|e|), exact for steps of dt), then the change of velocity capped at ``a_max·dt``.
+    at |v_target| + the braking speed (≈ sqrt(2·a_max·|e|), exact for steps of dt), then the change of
+    velocity capped at ``a_max·dt``.  The braking cap keeps the acceleration limit from overshooting a
+    step; ``v_target``, the speed of the target estimated from its updates (zero once they stop coming
+    or stop changing), keeps the cap from slowing down the tracking of a moving target.
     Orientation: the same lag on the rotation vector of the error, capped at ``max_angular_speed``.
     """
+
+    #: target updates further apart than this say nothing about its velocity (s)
+    MAX_TARGET_INTERVAL_S = 0.05
 
     def __init__(self, position_m: np.ndarray, rotation: np.ndarray, tau_s: float, max_speed_mps: float,
                  max_accel_mps2: float, max_angular_speed_radps: float) -> None:
@@ -200,23 +206,41 @@ class CartesianServo:
         self.velocity_mps = np.zeros(3)
         self.target_position_m = self.position_m.copy()
         self.target_rotation = self.rotation.copy()
+        self.target_velocity_mps = np.zeros(3)
         self.tau_s = tau_s
         self.max_speed_mps = max_speed_mps
         self.max_accel_mps2 = max_accel_mps2
         self.max_angular_speed_radps = max_angular_speed_radps
+        self.time_s = 0.0                 # servo clock, advanced by step()
+        self._target_time_s: float | None = None
+        self._target_interval_s = 0.0
 
     def set_target(self, position_m: np.ndarray, rotation: np.ndarray) -> None:
-        self.target_position_m = np.array(position_m, dtype=float)
+        position_m = np.array(position_m, dtype=float)
+        if self._target_time_s is not None:
+            interval = self.time_s - self._target_time_s
+            if 0.0 < interval <= self.MAX_TARGET_INTERVAL_S:
+                self.target_velocity_mps = (position_m - self.target_position_m) / interval
+                self._target_interval_s = interval
+            elif interval > 0.0:
+                self.target_velocity_mps = np.zeros(3)
+        self._target_time_s = self.time_s
+        self.target_position_m = position_m
         self.target_rotation = np.array(rotation, dtype=float)
 
     def hold(self) -> None:
         """Stop where it is (target := current pose, velocity := 0)."""
         self.set_target(self.position_m, self.rotation)
         self.velocity_mps[:] = 0.0
+        self.target_velocity_mps[:] = 0.0
 
     def step(self, dt_s: float) -> None:
         if dt_s <= 0.0:
             return
+        self.time_s += dt_s
+        if self._target_time_s is not None and \
+                self.time_s - self._target_time_s > 1.5 * max(self._target_interval_s, dt_s):
+            self.target_velocity_mps = np.zeros(3)     # updates stopped: the target stands still
         gain = (1.0 - math.exp(-dt_s / self.tau_s)) / dt_s
         error = self.target_position_m - self.position_m
         distance = float(np.linalg.norm(error))
@@ -225,14 +249,13 @@ class CartesianServo:
         # the highest speed from which braking at a_max (per step of dt) stops within ``distance``
         a_dt = self.max_accel_mps2 * dt_s
         braking = a_dt * (math.sqrt(0.25 + 2.0 * distance / (a_dt * dt_s)) - 0.5)
-        cap = min(self.max_speed_mps, braking)
+        cap = min(self.max_speed_mps, float(np.linalg.norm(self.target_velocity_mps)) + braking)
         if speed > cap:
             v_des *= cap / speed
         dv = v_des - self.velocity_mps
         dv_norm = float(np.linalg.norm(dv))
-        max_dv = self.max_accel_mps2 * dt_s
-        if dv_norm > max_dv:
-            dv *= max_dv / dv_norm
+        if dv_norm > a_dt:
+            dv *= a_dt / dv_norm
         self.velocity_mps = self.velocity_mps + dv
         self.position_m = self.position_m + self.velocity_mps * dt_s
 
@@ -246,27 +269,30 @@ class CartesianServo:
 def gravity_torques_Nm(q: np.ndarray) -> np.ndarray:
     """Joint torques (Nm) that hold the point-mass model of the links against gravity."""
     axes, points, flange, _ = kin._joint_frames(q)
-    ends = points[1:] + [flange]
-    torques = np.zeros(7)
-    weight_dir = np.array([0.0, 0.0, -GRAVITY_MPS2])
-    for i, mass in enumerate(LINK_MASSES_KG):
-        com = (points[i] + ends[i]) / 2.0
-        for j in range(i + 1):
-            torques[j] -= float(axes[j] @ np.cross(com - points[j], mass * weight_dir))
-    return torques
+    axes_arr = np.array(axes)
+    points_arr = np.array(points)
+    ends = np.vstack([points_arr[1:], flange])
+    masses = np.array(LINK_MASSES_KG)
+    moments = masses[:, None] * (points_arr + ends) / 2.0          # m_i * com_i
+    # joint j carries links j..7: sum_i (com_i - p_j) x m_i g = (sum m_i com_i - M_j p_j) x g
+    suffix_moment = np.cumsum(moments[::-1], axis=0)[::-1]
+    suffix_mass = np.cumsum(masses[::-1])[::-1]
+    lever = suffix_moment - suffix_mass[:, None] * points_arr
+    gravity_torque = np.einsum("ij,ij->i", axes_arr, np.cross(lever, [0.0, 0.0, -GRAVITY_MPS2]))
+    return -gravity_torque
 
 
-def external_torques_Nm(q: np.ndarray, scheme_force_N: np.ndarray) -> np.ndarray:
-    """External joint torques (Nm) = J(q)ᵀ·w, w the wrench ON the robot of a contact force ``scheme_force_N``
+def external_torques_Nm(jac: np.ndarray, scheme_force_N: np.ndarray) -> np.ndarray:
+    """External joint torques (Nm) = Jᵀ·w, w the wrench ON the robot of a contact force ``scheme_force_N``
     (N, world xyz, scheme sign: what the robot applies to the payload) acting at the flange."""
     wrench = np.zeros(6)
     wrench[0:3] = wrench_from_scheme_force(np.asarray(scheme_force_N, dtype=float))
-    return kin.jacobian(q).T @ wrench
+    return jac.T @ wrench
 
 
-def estimate_wrench(q: np.ndarray, ext_torque_Nm: np.ndarray) -> np.ndarray:
-    """The robot's wrench estimate (Fx..Tz, world, ON the robot): least squares through pinv(J(q)ᵀ)."""
-    return np.linalg.pinv(kin.jacobian(q).T) @ np.asarray(ext_torque_Nm, dtype=float)
+def estimate_wrench(jac: np.ndarray, ext_torque_Nm: np.ndarray) -> np.ndarray:
+    """The robot's wrench estimate (Fx..Tz, world, ON the robot): least squares through pinv(Jᵀ)."""
+    return np.linalg.lstsq(jac.T, np.asarray(ext_torque_Nm, dtype=float), rcond=None)[0]
 
 
 # --- the emulator -----------------------------------------------------------------------------------
@@ -464,10 +490,11 @@ class IiwaEmulator(Emulator):
     def _queue_state(self, now_ns: int) -> None:
         self._update_joints()
         q = self.q
-        ext_torque_measured = external_torques_Nm(q, self.contact_force_N) + self.bias_Nm
+        jac = kin.jacobian(q)
+        ext_torque_measured = external_torques_Nm(jac, self.contact_force_N) + self.bias_Nm
         if self.config.joint_torque_noise_Nm:
             ext_torque_measured = ext_torque_measured + self.noise_rng.normal(0.0, self.config.joint_torque_noise_Nm, 7)
-        wrench = estimate_wrench(q, ext_torque_measured)
+        wrench = estimate_wrench(jac, ext_torque_measured)
         scheme_fx = float(scheme_force_from_wrench(wrench[0]))  # faults act in the scheme's sign
         scheme_fx = self.force_faults.corrupt(scheme_fx, self.state_period_s, self.faults)
         wrench[0] = wrench_from_scheme_force(scheme_fx)

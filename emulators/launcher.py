@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import ctypes
 import importlib.util
-import os
 import shlex
 import signal
 import subprocess
@@ -228,7 +227,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--channel", default=None, help="crane: python-can channel spec")
     for name in EMULATOR_NAMES:
         parser.add_argument(f"--{name}-args", default="", metavar="ARGS",
-                            help=f"extra arguments for the {name} emulator, one shell-quoted string")
+                            help=f"extra arguments for the {name} emulator, one shell-quoted string "
+                                 f"(a single flag needs the = form: --{name}-args=--flag)")
     add_fault_arguments(parser)
 
 

@@ -16,7 +16,8 @@ With a ``backplane``, the writer process also subscribes to ``rcbench/<bench>/**
 handler drained by a thread of the writer process, role ``"recorder"``) and records the emulators'
 telemetry with its own receive time (see :func:`recording_schema.topic_for_key`).
 
-Frame on the pipe: ``<I frame_len><H topic_id><q t_ns>payload`` (``frame_len`` counts what follows it).
+Frame on the pipe: ``<I frame_len><H topic_id><q t_ns>payload`` (``frame_len`` counts what follows it);
+for wire topics the payload is ``<I ident>data`` and the writer adds the digest.
 """
 
 from __future__ import annotations
@@ -46,14 +47,17 @@ log = logging.getLogger("rcbench.harness.recorder")
 _HEADER = struct.Struct("<IHq")
 _CYCLE_FRAME = struct.Struct("<IHq" + rs.CONTROL_CYCLE._struct.format[1:])
 _TIMING_FRAME = struct.Struct("<IHq" + rs.CONTROL_TIMING._struct.format[1:])
-_WIRE_FRAME = struct.Struct("<IHq" + rs.WIRE_PREFIX._struct.format[1:] + "I")
+_WIRE_FRAME = struct.Struct("<IHqI")   # + data; the writer turns it into a WireRecord (adds the digest)
+_WIRE_TOPIC_IDS = frozenset(rs.TOPIC_ID[t] for t in ("/wire/udp/tx", "/wire/udp/rx", "/wire/can/tx", "/wire/can/rx"))
 PIPE_BUF = select.PIPE_BUF            # writes up to this size are atomic on a pipe
 CONTROL_TOPIC_ID = 0xFFFF             # recorder-internal frames (JSON), e.g. the final drop count
 _TID = rs.TOPIC_ID
 _TID_CYCLE, _TID_TIMING = _TID["/control/cycle"], _TID["/control/timing"]
+_TID_UDP_TX, _TID_UDP_RX = _TID["/wire/udp/tx"], _TID["/wire/udp/rx"]
+_TID_CAN_TX, _TID_CAN_RX = _TID["/wire/can/tx"], _TID["/wire/can/rx"]
 _CYCLE_SIZE = rs.CONTROL_CYCLE.size + 10
 _TIMING_SIZE = rs.CONTROL_TIMING.size + 10
-BATCH_MAX_AGE_NS = 20_000_000         # log() ships a batch whose first frame is older than this
+BATCH_MAX_AGE_NS = 20_000_000         # a batch whose first frame is older than this is shipped
 
 
 @dataclass
@@ -120,9 +124,9 @@ class Recorder:
     """Record one suite run into ``path`` (see the module docstring).
 
     Control-thread API (cheap, never blocks): :meth:`cycle`, :meth:`timing`, :meth:`log`, :meth:`wire`
-    and its shorthands.  :meth:`cycle` ships the frames batched since the last call, so call it once per
-    control cycle; :meth:`flush` does the same explicitly.  :meth:`event`, :meth:`trial_start` and
-    :meth:`trial_end` ship at once (any thread).
+    and its shorthands.  They batch frames and ship a batch (one ``write``) when it reaches PIPE_BUF or
+    its first frame is older than 20 ms (judged by the ``t_ns`` passed in), so an idle loop should call
+    :meth:`flush`.  :meth:`event`, :meth:`trial_start` and :meth:`trial_end` ship at once (any thread).
     """
 
     def __init__(self, path: str | Path, backplane: BackplaneConfig | None = None,
@@ -197,11 +201,13 @@ class Recorder:
         """Ship what is batched, tell the writer the drop count, wait for it to finish the file."""
         if self._proc is None or self._fd is None:
             return self.stats
-        if self.stats.frames_dropped:
-            self.event("warning", f"recorder dropped {self.stats.frames_dropped} messages (pipe full)",
-                       dropped=self.stats.frames_dropped)
+        self._ship()
         with self._lock:
-            self._ship_locked()
+            if self.stats.frames_dropped:      # waits for room: this one must reach the file
+                t_ns = time.monotonic_ns()
+                text = f"recorder dropped {self.stats.frames_dropped} messages (pipe full or writer gone)"
+                body = rs.foxglove_log(t_ns, "warning", text, "recorder")
+                self._write_large_locked(_HEADER.pack(len(body) + 10, _TID["/events"], t_ns) + body)
             body = json.dumps({"frames_sent": self.stats.frames_sent,
                                "frames_dropped": self.stats.frames_dropped}).encode()
             self._write_large_locked(_HEADER.pack(len(body) + 10, CONTROL_TOPIC_ID, time.monotonic_ns()) + body)
@@ -236,56 +242,40 @@ class Recorder:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    # --- control-thread API -----------------------------------------------------------------------
+    # --- control-thread API (one thread only: the batch is not locked) ---------------------------
     def cycle(self, *values) -> None:
-        """One ``/control/cycle`` sample (the fields of ``CONTROL_CYCLE`` in order, ``t_ns`` first); ships
-        the batch."""
-        frame = _CYCLE_FRAME.pack(_CYCLE_SIZE, _TID_CYCLE, values[0], *values)
-        with self._lock:
-            self._append_locked(frame, values[0])
-            self._ship_locked()
+        """One ``/control/cycle`` sample (the fields of ``CONTROL_CYCLE`` in order, ``t_ns`` first)."""
+        self._add(_CYCLE_FRAME.pack(_CYCLE_SIZE, _TID_CYCLE, values[0], *values), values[0])
 
     def timing(self, *values) -> None:
         """One ``/control/timing`` sample (cycle, scheduled_ns, wake_ns, compute_ns, overrun); log time =
         wake_ns."""
-        frame = _TIMING_FRAME.pack(_TIMING_SIZE, _TID_TIMING, values[2], *values)
-        with self._lock:
-            self._append_locked(frame, values[2])
+        self._add(_TIMING_FRAME.pack(_TIMING_SIZE, _TID_TIMING, values[2], *values), values[2])
 
     def log(self, topic: str, t_ns: int, payload: bytes) -> None:
         """Any topic of :data:`recording_schema.TOPICS`, payload already encoded."""
-        frame = _HEADER.pack(len(payload) + 10, _TID[topic], t_ns) + payload
-        with self._lock:
-            self._append_locked(frame, t_ns)
-            if t_ns - self._batch_t0 > BATCH_MAX_AGE_NS:
-                self._ship_locked()
+        self._add(_HEADER.pack(len(payload) + 10, _TID[topic], t_ns) + payload, t_ns)
 
-    def wire(self, topic: str, t_ns: int, ident: int, data: bytes, digest: int | None = None) -> None:
-        """A raw datagram / CAN frame seen by the harness (``/wire/udp/tx`` etc.)."""
-        if digest is None:
-            digest = payload_digest(data)
-        frame = _WIRE_FRAME.pack(len(data) + 34, _TID[topic], t_ns, t_ns, ident, digest, len(data)) + data
-        with self._lock:
-            self._append_locked(frame, t_ns)
-            if t_ns - self._batch_t0 > BATCH_MAX_AGE_NS:
-                self._ship_locked()
+    def wire(self, topic: str, t_ns: int, ident: int, data: bytes) -> None:
+        """A raw datagram / CAN frame seen by the harness (``/wire/udp/tx`` etc.): ``ident`` = the peer's
+        UDP port or the CAN id.  The writer process adds the payload digest (kept off this thread)."""
+        self._add(_WIRE_FRAME.pack(len(data) + 14, _TID[topic], t_ns, ident) + data, t_ns)
 
-    def udp_tx(self, t_ns: int, port: int, data: bytes, digest: int | None = None) -> None:
-        self.wire("/wire/udp/tx", t_ns, port, data, digest)
+    def udp_tx(self, t_ns: int, port: int, data: bytes) -> None:
+        self._add(_WIRE_FRAME.pack(len(data) + 14, _TID_UDP_TX, t_ns, port) + data, t_ns)
 
-    def udp_rx(self, t_ns: int, port: int, data: bytes, digest: int | None = None) -> None:
-        self.wire("/wire/udp/rx", t_ns, port, data, digest)
+    def udp_rx(self, t_ns: int, port: int, data: bytes) -> None:
+        self._add(_WIRE_FRAME.pack(len(data) + 14, _TID_UDP_RX, t_ns, port) + data, t_ns)
 
-    def can_tx(self, t_ns: int, can_id: int, data: bytes, digest: int | None = None) -> None:
-        self.wire("/wire/can/tx", t_ns, can_id, data, digest)
+    def can_tx(self, t_ns: int, can_id: int, data: bytes) -> None:
+        self._add(_WIRE_FRAME.pack(len(data) + 14, _TID_CAN_TX, t_ns, can_id) + data, t_ns)
 
-    def can_rx(self, t_ns: int, can_id: int, data: bytes, digest: int | None = None) -> None:
-        self.wire("/wire/can/rx", t_ns, can_id, data, digest)
+    def can_rx(self, t_ns: int, can_id: int, data: bytes) -> None:
+        self._add(_WIRE_FRAME.pack(len(data) + 14, _TID_CAN_RX, t_ns, can_id) + data, t_ns)
 
     def flush(self) -> None:
-        """Ship the batch now (e.g. when the loop is idle)."""
-        with self._lock:
-            self._ship_locked()
+        """Ship the batch now (from the control thread, e.g. when its loop is idle or stops)."""
+        self._ship()
 
     # --- any-thread API ---------------------------------------------------------------------------
     def event(self, level: str | int, message: str, **fields: Any) -> None:
@@ -306,43 +296,52 @@ class Recorder:
         self._send_now("/trial", t_ns, json.dumps(body, default=str).encode())
 
     # --- internals --------------------------------------------------------------------------------
-    def _send_now(self, topic: str, t_ns: int, payload: bytes) -> None:
-        frame = _HEADER.pack(len(payload) + 10, _TID[topic], t_ns) + payload
-        with self._lock:
-            self._ship_locked()
-            if len(frame) <= PIPE_BUF:
-                self._append_locked(frame, t_ns)
-                self._ship_locked()
-            else:
-                self._write_large_locked(frame)
-
-    def _append_locked(self, frame: bytes, t_ns: int) -> None:
-        if len(self._batch) + len(frame) > PIPE_BUF:
-            self._ship_locked()
-        if not self._batch_frames:
+    def _add(self, frame: bytes, t_ns: int) -> None:
+        batch = self._batch
+        if batch and (len(batch) + len(frame) > PIPE_BUF or t_ns - self._batch_t0 > BATCH_MAX_AGE_NS):
+            self._ship()
+        if not batch:
             self._batch_t0 = t_ns
-        self._batch += frame
+        batch += frame
         self._batch_frames += 1
+        if len(frame) > PIPE_BUF:        # a single oversized frame: never batched with others
+            self._ship()
 
-    def _ship_locked(self) -> None:
-        if not self._batch_frames:
-            return
+    def _ship(self) -> None:
         n = self._batch_frames
-        if self.lossless:
-            self._write_large_locked(bytes(self._batch), timeout_s=60.0, frames=n)
-        elif self._dead or self._fd is None:
-            self.stats.frames_dropped += n
-        else:
-            try:
-                os.write(self._fd, self._batch)      # <= PIPE_BUF: all or nothing
-                self.stats.frames_sent += n
-            except BlockingIOError:
+        if not n:
+            return
+        with self._lock:
+            if self.lossless or len(self._batch) > PIPE_BUF:
+                self._write_large_locked(bytes(self._batch), timeout_s=60.0 if self.lossless else 5.0, frames=n)
+            elif self._dead or self._fd is None:
                 self.stats.frames_dropped += n
-            except (BrokenPipeError, OSError):
-                self._dead = True
-                self.stats.frames_dropped += n
+            else:
+                try:
+                    os.write(self._fd, self._batch)      # <= PIPE_BUF: all or nothing, never interleaved
+                    self.stats.frames_sent += n
+                except BlockingIOError:
+                    self.stats.frames_dropped += n
+                except OSError:                          # BrokenPipeError: the writer is gone
+                    self._dead = True
+                    self.stats.frames_dropped += n
         self._batch.clear()
         self._batch_frames = 0
+
+    def _send_now(self, topic: str, t_ns: int, payload: bytes) -> None:
+        """From any thread: its own atomic write (or a waited-for one if large), never the batch."""
+        frame = _HEADER.pack(len(payload) + 10, _TID[topic], t_ns) + payload
+        with self._lock:
+            if len(frame) <= PIPE_BUF and not self.lossless and not self._dead and self._fd is not None:
+                try:
+                    os.write(self._fd, frame)
+                    self.stats.frames_sent += 1
+                    return
+                except BlockingIOError:
+                    pass                                  # wait for room: these records matter
+                except OSError:
+                    self._dead = True
+            self._write_large_locked(frame)
 
     def _write_large_locked(self, frame: bytes, timeout_s: float = 5.0, frames: int = 1) -> None:
         """A frame larger than PIPE_BUF (trial spec, final stats): wait for room, never tear a frame."""
@@ -516,6 +515,10 @@ def _writer_main(read_fd: int) -> int:
                 pos += 4 + n
                 if tid == CONTROL_TOPIC_ID:
                     writer.harness_stats.update(json.loads(payload))
+                elif tid in _WIRE_TOPIC_IDS:
+                    (ident,) = struct.unpack_from("<I", payload)
+                    data = payload[4:]
+                    writer.write(rs.TOPICS[tid].name, t_ns, rs.encode_wire(t_ns, ident, payload_digest(data), data))
                 else:
                     writer.write(rs.TOPICS[tid].name, t_ns, payload)
             del buf[:pos]

@@ -65,7 +65,7 @@ def write_synthetic_run(recorder: Recorder, suite: Suite, opts: SyntheticOptions
                 pose = _POSE.pack(x_r[k] * 1000.0, 0.0, 397.56, math.pi, 0.0, float(cycle_no))
                 tx = wake + opts.send_delay_ns
                 dig = payload_digest(pose)
-                recorder.udp_tx(tx, 30002, pose, dig)
+                recorder.udp_tx(tx, 30002, pose)
                 rx = tx + opts.udp_latency_ns
                 recorder.log("/emulator/iiwa/wire_rx", rx, WIRE_EVENT.pack(rx, 30002, 48, dig, 0))
                 if k % can_every == 0:
@@ -73,7 +73,7 @@ def write_synthetic_run(recorder: Recorder, suite: Suite, opts: SyntheticOptions
                     frame = _CAN.pack(0, int(m.v_ac_mps[k] * 1e4), 0, 1, counter) + b"\x00\x00"
                     ctx = wake + opts.send_delay_ns + 5_000
                     cdig = payload_digest(frame)
-                    recorder.can_tx(ctx, 0x100, frame, cdig)
+                    recorder.can_tx(ctx, 0x100, frame)
                     crx = ctx + opts.can_latency_ns
                     recorder.log("/emulator/crane/wire_rx", crx, WIRE_EVENT.pack(crx, 0x100, 8, cdig, 0))
                 if opts.plant_truth:

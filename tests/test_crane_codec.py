@@ -11,7 +11,7 @@ import struct
 
 import can
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from rcbench.protocols import crane as proto

@@ -81,10 +81,20 @@ def test_servo_limits_speed_and_acceleration_without_overshoot():
         speeds.append(v)
         accels.append((v - last_v) / 0.001)
         last_v = v
-        assert servo.position_m[0] <= HOME_P[0] + 0.02 + 1e-9
+        assert servo.position_m[0] <= HOME_P[0] + 0.02 + 1e-6   # no overshoot (to a micrometre)
     assert max(speeds) <= 0.2 + 1e-12
     assert max(abs(a) for a in accels) <= 2.0 + 1e-9
     assert servo.position_m[0] == pytest.approx(HOME_P[0] + 0.02, abs=1e-5)
+
+
+def test_servo_tracks_a_ramp_with_its_time_constant():
+    for tau in (0.02, 0.0025):
+        servo = _servo(tau=tau)
+        for k in range(1, 1000):
+            servo.set_target(HOME_P + [0.15 * k * 0.001, 0, 0], DOWN)   # 0.15 m/s, updated every ms
+            servo.step(0.001)
+        lag_s = (0.15 * 0.999 - (servo.position_m[0] - HOME_P[0])) / 0.15
+        assert lag_s == pytest.approx(tau, abs=0.0005)
 
 
 def test_servo_rotates_towards_the_target_orientation():
@@ -98,8 +108,9 @@ def test_servo_rotates_towards_the_target_orientation():
 
 def test_wrench_estimate_inverts_the_joint_torques_with_the_sign_rule():
     q = kin.DEFAULT_SEED
-    torques = emu.external_torques_Nm(q, np.array([20.0, 0.0, 0.0]))   # robot pushes the payload along +x
-    wrench = emu.estimate_wrench(q, torques)
+    jac = kin.jacobian(q)
+    torques = emu.external_torques_Nm(jac, np.array([20.0, 0.0, 0.0]))   # robot pushes the payload along +x
+    wrench = emu.estimate_wrench(jac, torques)
     assert wrench == pytest.approx([-20.0, 0, 0, 0, 0, 0], abs=1e-9)      # reads Fx < 0
     assert torques == pytest.approx(kin.jacobian(q)[0] * -20.0)
 

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import selectors
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -32,20 +33,38 @@ def _pid_running(pid: int) -> bool:
         return False
 
 
-def _read_line_containing(proc: subprocess.Popen, text: str, timeout_s: float) -> str:
-    sel = selectors.DefaultSelector()
-    sel.register(proc.stdout, selectors.EVENT_READ)
-    deadline = time.monotonic() + timeout_s
-    seen = []
-    while time.monotonic() < deadline:
-        if sel.select(timeout=0.2):
-            line = proc.stdout.readline()
-            if not line:
+class _LineReader:
+    """Lines of a child's stdout, read by a thread (a selector misses lines already buffered)."""
+
+    def __init__(self, stream) -> None:
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=self._pump, args=(stream,), daemon=True).start()
+
+    def _pump(self, stream) -> None:
+        for line in stream:
+            self.lines.put(line)
+
+    def wait_for(self, text: str, timeout_s: float) -> str:
+        deadline = time.monotonic() + timeout_s
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                line = self.lines.get(timeout=remaining)
+            except queue.Empty:
                 break
-            seen.append(line)
+            self.seen.append(line)
             if text in line:
                 return line
-    raise AssertionError(f"no line with {text!r} in {seen!r}")
+        raise AssertionError(f"no line with {text!r} in {self.seen!r}")
+
+    def rest(self, timeout_s: float = 1.0) -> str:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            try:
+                self.seen.append(self.lines.get(timeout=0.1))
+            except queue.Empty:
+                pass
+        return "".join(self.seen)
 
 
 # --- pure parts --------------------------------------------------------------------------------------
@@ -119,12 +138,14 @@ def test_rcbench_emulate_plant_comes_alive_and_stops_on_sigint(tmp_path):
         [PYTHON, "-m", "rcbench", "emulate", "plant", "--bench", "plant-test-emulate", "--base-port", "17250",
          "--log-dir", str(tmp_path), "--plant-args", "--mass-kg 12"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    reader = _LineReader(proc.stdout)
     try:
-        line = _read_line_containing(proc, "plant: alive", 20.0)
+        line = reader.wait_for("plant: alive", 20.0)
         child_pid = int(line.split("pid ")[1].split(",")[0])
         assert _pid_running(child_pid)
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=15)
+        proc.wait(timeout=15)
+        out, err = reader.rest(), proc.stderr.read()
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -217,9 +238,10 @@ def test_rcbench_emulate_all_wires_the_bench_together(tmp_path):
          "--crane-args", "--channel udp_multicast:239.74.163.2:43300"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     session = None
+    reader = _LineReader(proc.stdout)
     try:
         for name in ("plant", "iiwa", "crane"):
-            _read_line_containing(proc, f"{name}: alive", 30.0)
+            reader.wait_for(f"{name}: alive", 30.0)
         backplane = BackplaneConfig(bench, port)
         session = open_session(backplane, None)
         forces = session.declare_subscriber(backplane.keys.contact_force, zenoh.handlers.FifoChannel(10_000))
@@ -236,7 +258,8 @@ def test_rcbench_emulate_all_wires_the_bench_together(tmp_path):
         assert truth is not None and truth[-1] == 1           # in contact
         assert truth[1] == pytest.approx(truth[6])            # payload surface under the ee after align
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=20)
+        proc.wait(timeout=20)
+        out, err = reader.rest(), proc.stderr.read()
     finally:
         if session is not None:
             session.close()

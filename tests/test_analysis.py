@@ -1,0 +1,164 @@
+"""Analysis of synthetic recordings with known metrics; truncated and non-MCAP files; the report."""
+
+import json
+import shutil
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from rcbench.harness.analysis import RecordingError, analyze, load_recording, match_latency_ns
+from rcbench.harness.analyze_cmd import add_arguments, run
+from rcbench.harness.recorder import Recorder
+from rcbench.harness.report import write_report
+from rcbench.harness.suite import load_suite
+from rcbench.harness.synthetic_recording import SyntheticOptions, model_peak, suite_attachments, write_synthetic_run
+
+
+@pytest.fixture(scope="module")
+def suite():
+    return load_suite()
+
+
+def _record(path, suite, opts=None, **kw):
+    with Recorder(path, None, {}, suite_attachments(suite), lossless=True, **kw) as rec:
+        write_synthetic_run(rec, suite, opts)
+    return path
+
+
+@pytest.fixture(scope="module")
+def nominal(tmp_path_factory, suite):
+    return _record(tmp_path_factory.mktemp("nominal") / "run.mcap", suite)
+
+
+@pytest.fixture(scope="module")
+def faulty(tmp_path_factory, suite):
+    opts = SyntheticOptions(udp_latency_ns=10_000_000, overrun_cycles=(100, 101, 500), force_offset_N=2.0,
+                            stop_reason={"B": "force limit 120 N exceeded"})
+    return _record(tmp_path_factory.mktemp("faulty") / "run.mcap", suite, opts)
+
+
+def _crit(result, trial, name):
+    t = next(t for t in result.trials if t.name == trial)
+    return next(c for c in t.criteria if c.name == name)
+
+
+def test_model_run_passes_with_known_values(nominal, suite):
+    rec = load_recording(nominal)
+    assert not rec.truncated and rec.warnings == []
+    res = analyze(rec)
+    assert res.passed, [c.verdict_text() for t in res.trials for c in t.failures()]
+    assert [t.name for t in res.trials] == ["A", "B", "C"]
+    assert _crit(res, "A", "velocity_error_rms_mps").measured == pytest.approx(0.0, abs=1e-12)
+    assert _crit(res, "A", "peak_force_N").measured == pytest.approx(model_peak(suite, "A"))
+    # defaults of SyntheticOptions: 100 µs UDP, 150 µs CAN, 10 µs wake error, 30 (+5) µs send delay
+    assert _crit(res, "B", "udp_latency_p99_ms").measured == pytest.approx(0.100)
+    assert _crit(res, "B", "can_latency_p99_ms").measured == pytest.approx(0.150)
+    assert _crit(res, "B", "force_to_crane_p99_ms").measured == pytest.approx(0.035 + 0.150)
+    assert _crit(res, "C", "wake_error_p99_ms").measured == pytest.approx(0.010)
+    assert _crit(res, "C", "state_jitter_p99_ms").measured == pytest.approx(0.0)
+    assert _crit(res, "C", "loop_overruns").measured == 0
+
+
+def test_injected_faults_are_measured_and_named(faulty, suite):
+    res = analyze(load_recording(faulty))
+    assert not res.passed
+    udp = _crit(res, "A", "udp_latency_p99_ms")
+    assert udp.measured == pytest.approx(10.0) and udp.passed is False and udp.limit == 2.0
+    assert _crit(res, "A", "loop_overruns").measured == 3
+    assert _crit(res, "A", "force_error_rms_N").measured == pytest.approx(2.0)
+    b = next(t for t in res.trials if t.name == "B")
+    assert b.stop_reason == "force limit 120 N exceeded" and not b.passed
+    assert _crit(res, "B", "supervisor_stops").measured == 1
+    assert "measured 10 ms, limit <= 2 ms" in udp.verdict_text()
+
+
+def test_latency_matching_handles_repeats_and_loss():
+    # the same payload sent three times (digest 7), the middle one lost
+    tx_t = np.array([0, 1000, 2000]); tx_d = np.array([7, 7, 7], np.uint64)
+    rx_t = np.array([150, 2150]); rx_d = np.array([7, 7], np.uint64)
+    lat = match_latency_ns(tx_t, tx_d, rx_t, rx_d, window_ns=500)
+    assert lat.tolist() == [150, -1, 150]      # the lost one is no match (next rx is 1150 ns away > window)
+
+
+def _truncate(src, dst, fraction):
+    data = src.read_bytes()
+    dst.write_bytes(data[: int(len(data) * fraction)])
+    return dst
+
+
+@pytest.mark.parametrize("fraction", [0.02, 0.3, 0.6, 0.97])
+def test_truncated_file_yields_what_it_holds(nominal, tmp_path, fraction):
+    cut = _truncate(nominal, tmp_path / "cut.mcap", fraction)
+    rec = load_recording(cut)
+    assert rec.truncated and any("truncated" in w for w in rec.warnings)
+    full = load_recording(nominal)
+    n = len(rec.array("/control/cycle"))
+    assert n <= len(full.array("/control/cycle"))
+    # what was read is a prefix of the full recording
+    assert np.array_equal(rec.array("/control/cycle"), full.array("/control/cycle")[:n])
+    if rec.suite is not None:
+        res = analyze(rec)
+        assert res.truncated and not res.passed
+
+
+def test_truncated_mid_trial_marks_trial_incomplete(nominal, tmp_path):
+    cut = _truncate(nominal, tmp_path / "cut.mcap", 0.5)
+    res = analyze(load_recording(cut))
+    incomplete = [t for t in res.trials if not t.complete]
+    assert incomplete and all(not t.passed for t in incomplete)
+
+
+def test_not_mcap_is_a_clear_error(tmp_path):
+    p = tmp_path / "x.mcap"
+    p.write_bytes(b"PK\x03\x04 not an mcap")
+    with pytest.raises(RecordingError, match="not an MCAP file"):
+        load_recording(p)
+    p.write_bytes(b"")
+    with pytest.raises(RecordingError):
+        load_recording(p)
+
+
+def test_report_files(nominal, faulty, tmp_path):
+    rec = load_recording(faulty)
+    files = write_report(analyze(rec), rec, tmp_path / "rep")
+    md = files["report"].read_text()
+    assert "udp_latency_p99_ms" in md and "force limit 120 N exceeded" in md
+    assert all((tmp_path / "rep" / f"trial_{n}.png").stat().st_size > 10_000 for n in "ABC")
+    root = ET.parse(files["junit"]).getroot()
+    cases = {c.get("name"): c for c in root.iter("testcase")}
+    assert set(cases) == {"A", "B", "C"}
+    fail = cases["A"].find("failure")
+    assert fail is not None and "measured 10 ms, limit <= 2 ms" in fail.text
+
+
+def _cli(argv):
+    import argparse
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+def test_cli_exit_codes_json_and_compare(nominal, faulty, tmp_path, capsys):
+    assert _cli([str(nominal), "--out", str(tmp_path / "a")]) == 0
+    assert (tmp_path / "a" / "junit.xml").exists()
+    capsys.readouterr()
+    assert _cli([str(faulty), "--json", "--no-report"]) == 1
+    body = json.loads(capsys.readouterr().out)
+    assert body["passed"] is False and body["trials"][0]["criteria"]
+    assert _cli([str(nominal), str(faulty), "--no-report"]) == 1
+    assert "udp_latency_p99_ms" in capsys.readouterr().out
+    bad = tmp_path / "bad.mcap"
+    bad.write_text("hello")
+    assert _cli([str(bad)]) == 2
+
+
+def test_missing_suite_attachment_is_an_error(tmp_path, suite):
+    path = tmp_path / "nosuite.mcap"
+    with Recorder(path, None, {}, {}, lossless=True) as rec:
+        rec.trial_start("A", {})
+        rec.trial_end("A", {"stop_reason": None})
+    with pytest.raises(RecordingError, match="no suite.toml attachment"):
+        analyze(load_recording(path))
+    assert analyze(load_recording(path), suite).trials      # an explicit suite works

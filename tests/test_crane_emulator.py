@@ -1,0 +1,627 @@
+"""Crane PLC emulator: drive model and state machine in-process (synthetic clock, fake bus), then the
+real process over udp_multicast with a raw python-can client (frames built by hand) and Zenoh."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import replace
+
+import can
+import pytest
+
+from rcbench.emulators.crane import AxisConfig, AxisDrive, CraneConfig, CraneEmulator, load_config
+from rcbench.emulators.faults import FaultSettings
+from rcbench.protocols import crane as proto
+from rcbench.protocols.backplane import TROLLEY_POSITION, WIRE_EVENT, BackplaneConfig, open_session, payload_digest
+from rcbench.protocols.crane import CraneState, FaultBits, LimitBits, WireVerdict
+
+
+def ref_crc8(data: bytes) -> int:
+    crc = 0xFF
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ 0xFF
+
+
+def command_bytes(trolley: int = 0, bridge: int = 0, hoist: int = 0, enable: bool = True, counter: int = 0,
+                  corrupt_crc: bool = False) -> bytes:
+    """A CraneCommand payload built from the DBC layout by hand (not through the codec)."""
+    body = struct.pack("<hhh", bridge, trolley, hoist) + bytes([(counter & 0xF) << 4 | int(enable)])
+    crc = ref_crc8(body) ^ (0x01 if corrupt_crc else 0)
+    return body + bytes([crc])
+
+
+def decode_status_by_hand(data: bytes) -> tuple[int, int, int, int]:
+    """(state, fault byte, crc error count, stale error count) of a CraneStatus, CRC checked by hand."""
+    assert len(data) == 8 and data[7] == ref_crc8(data[:7])
+    return data[0], data[1], data[3], data[4]
+
+
+# --- in-process: drive model ------------------------------------------------------------------------
+
+def ramp_lag_response(t: float, accel: float, v_final: float, tau: float) -> float:
+    """Speed of a ramp (slope accel, saturating at v_final) through 1/(tau s + 1), from rest at t=0."""
+    def r(x: float) -> float:   # response to a unit-slope ramp
+        return 0.0 if x <= 0 else x - tau + tau * math.exp(-x / tau)
+    return accel * (r(t) - r(t - v_final / accel))
+
+
+def test_axis_drive_follows_ramp_limit_then_first_order_lag():
+    cfg = AxisConfig(rated_speed_mps=0.5, accel_mps2=0.5, decel_mps2=0.25, tau_c_s=0.1, min_m=-10, max_m=10)
+    drive = AxisDrive("trolley", cfg, 0.0)
+    dt, worst, x_expected = 1e-4, 0.0, 0.0
+    for k in range(1, 15001):
+        drive.step(dt, 0.25)
+        expected = ramp_lag_response(k * dt, 0.5, 0.25, 0.1)
+        worst = max(worst, abs(drive.v_mps - expected))
+        x_expected += expected * dt
+    assert worst < 2e-4
+    assert drive.x_m == pytest.approx(x_expected, abs=1e-4)
+    # stopping uses the deceleration limit: setpoint slope -0.25 m/s^2
+    drive.step(dt, 0.0)
+    sp0 = drive.setpoint_mps
+    for _ in range(2000):
+        drive.step(dt, 0.0)
+    assert sp0 - drive.setpoint_mps == pytest.approx(0.25 * 0.2, rel=1e-6)
+
+
+def test_axis_drive_step_response_is_the_paper_first_order_lag():
+    cfg = AxisConfig(rated_speed_mps=0.5, accel_mps2=1e9, decel_mps2=1e9, tau_c_s=0.1, min_m=-10, max_m=10)
+    drive = AxisDrive("trolley", cfg, 0.0)
+    for _ in range(100):                                 # one tau at 1 ms
+        drive.step(0.001, 0.1)
+    assert drive.v_mps == pytest.approx(0.1 * (1 - math.exp(-1)), rel=1e-9)
+
+
+def test_axis_drive_limit_switch_stops_motion_into_the_limit_only():
+    cfg = AxisConfig(rated_speed_mps=0.5, accel_mps2=0.5, decel_mps2=0.5, tau_c_s=0.1, min_m=-1, max_m=1)
+    drive = AxisDrive("trolley", cfg, 0.9)
+    for _ in range(3000):
+        drive.step(0.001, 0.3)
+    assert drive.at_max and drive.v_mps == 0.0
+    overtravel = drive.x_m - 1.0
+    assert 0 < overtravel < 0.3 ** 2 / (2 * 0.5) + 0.3 * 0.1 + 1e-3   # ramp stop distance plus lag
+    for _ in range(2000):
+        drive.step(0.001, -0.3)
+    assert drive.v_mps < 0 and not drive.at_max
+
+
+# --- in-process: state machine on a synthetic clock ----------------------------------------------------
+
+class FakeBus:
+    def __init__(self) -> None:
+        self.inbox: deque = deque()
+        self.sent: list[can.Message] = []
+
+    def recv(self, timeout=None):
+        return self.inbox.popleft() if self.inbox else None
+
+    def send(self, msg, timeout=None):
+        self.sent.append(msg)
+
+    def shutdown(self):
+        pass
+
+
+class Recorder:
+    def __init__(self) -> None:
+        self.samples: list[bytes] = []
+
+    def put(self, payload) -> None:
+        self.samples.append(bytes(payload))
+
+    def undeclare(self) -> None:
+        pass
+
+
+class Bench:
+    """An emulator with fake bus and publishers, ticked on a synthetic clock (1 ms ticks).
+
+    The clock starts an hour ahead of CLOCK_MONOTONIC so the emulator's max(tick time, now) is the tick
+    time; frames carry timestamp 0, so the emulator stamps them with the tick time."""
+
+    def __init__(self, **config_changes) -> None:
+        config = replace(CraneConfig(channel="virtual:crane-test-unit"), **config_changes)
+        self.bus = FakeBus()
+        self.emu = CraneEmulator(BackplaneConfig(bench="crane-test-unit", base_port=17190), config, bus=self.bus)
+        self.rx, self.tx, self.truth, self.position = Recorder(), Recorder(), Recorder(), Recorder()
+        self.emu._pub_rx, self.emu._pub_tx, self.emu._pub_truth, self.emu._pub_position = \
+            self.rx, self.tx, self.truth, self.position
+        self.now_ns = time.monotonic_ns() + 3600 * 10**9
+        self.counter = 0
+
+    def tick(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.emu.tick(self.now_ns)
+            self.now_ns += 1_000_000
+
+    def frame(self, data: bytes, can_id: int = proto.COMMAND_ID, **kw) -> None:
+        self.bus.inbox.append(can.Message(arbitration_id=can_id, data=data, timestamp=0.0,
+                                          is_extended_id=kw.pop("is_extended_id", False), **kw))
+
+    def command(self, trolley: int = 0, enable: bool = True, **kw) -> None:
+        self.frame(command_bytes(trolley=trolley, enable=enable, counter=self.counter, **kw))
+        self.counter = (self.counter + 1) % 16
+
+    def run(self, seconds: float, trolley: int = 0, enable: bool = True) -> None:
+        """Command every 10 ms for ``seconds``."""
+        for _ in range(round(seconds / 0.01)):
+            self.command(trolley, enable)
+            self.tick(10)
+
+    @property
+    def trolley(self) -> AxisDrive:
+        return self.emu.drives["trolley"]
+
+    def verdicts(self) -> list[int]:
+        return [WIRE_EVENT.unpack(s)[4] for s in self.rx.samples]
+
+
+def booted(**config_changes) -> Bench:
+    bench = Bench(**config_changes)
+    bench.tick(201)
+    assert bench.emu.state == CraneState.READY
+    return bench
+
+
+def test_boot_ready_remote_active_and_disable():
+    bench = Bench()
+    bench.tick(100)
+    assert bench.emu.state == CraneState.OFF
+    bench.command(5000)                    # commands while OFF are checked but do not activate
+    bench.tick(101)
+    assert bench.emu.state == CraneState.READY and bench.trolley.v_mps == 0.0
+    bench.run(1.0, trolley=5000)
+    assert bench.emu.state == CraneState.REMOTE_ACTIVE
+    assert bench.trolley.v_mps == pytest.approx(0.25, abs=1e-3)     # 50 % of 0.5 m/s
+    bench.run(0.05, trolley=5000, enable=False)
+    assert bench.emu.state == CraneState.STOPPING
+    bench.run(1.5, trolley=5000, enable=False)
+    assert bench.emu.state == CraneState.READY and bench.trolley.v_mps == 0.0
+    assert set(bench.verdicts()) == {WireVerdict.VALID}
+
+
+def test_watchdog_trips_after_three_periods_ramps_and_needs_an_enable_edge():
+    bench = booted()
+    bench.run(1.0, trolley=5000)
+    assert bench.emu.state == CraneState.REMOTE_ACTIVE
+    # last valid command, then silence: the tick after "more than 30 ms" trips
+    bench.command(5000)
+    last_ns = bench.now_ns
+    bench.tick(31)
+    assert bench.emu.latched == FaultBits.NONE
+    bench.tick(1)
+    assert bench.emu.latched == FaultBits.WATCHDOG and bench.emu.state == CraneState.STOPPING
+    assert bench.emu.last_watchdog_trip["since_last_valid_ms"] == pytest.approx(31.0)
+    assert bench.emu.last_watchdog_trip["last_valid_rx_ns"] == last_ns
+    # ramp to zero at the deceleration limit (0.5 m/s^2)
+    sp0 = bench.trolley.setpoint_mps
+    bench.tick(200)
+    assert sp0 - bench.trolley.setpoint_mps == pytest.approx(0.5 * 0.2, abs=1e-9)
+    bench.tick(1000)
+    assert bench.emu.state == CraneState.FAULT and bench.trolley.v_mps == 0.0
+    # commands resume with Enable high: no clearing, no motion
+    bench.run(0.3, trolley=5000)
+    assert bench.emu.state == CraneState.FAULT and bench.trolley.v_mps == 0.0
+    assert FaultBits.WATCHDOG in bench.emu.reported_faults()
+    # Enable low, then high: cleared, remote active again
+    bench.run(0.05, enable=False)
+    assert bench.emu.state == CraneState.FAULT
+    bench.run(0.5, trolley=5000)
+    assert bench.emu.state == CraneState.REMOTE_ACTIVE and bench.emu.latched == FaultBits.NONE
+    assert bench.trolley.v_mps > 0.1
+    assert bench.emu.counters["watchdog_trips"] == 1
+
+
+def test_bad_frames_are_counted_flagged_and_never_move_the_crane():
+    bench = booted()
+    bench.command(0, enable=False)              # counter 0 accepted
+    bench.tick(5)
+    bench.frame(command_bytes(trolley=10000, counter=1, corrupt_crc=True))           # crc
+    bench.frame(command_bytes(trolley=10000, counter=0))                             # stale: repeat
+    bench.frame(command_bytes(trolley=10000, counter=12))                            # stale: 12 steps back
+    bench.frame(command_bytes(trolley=10000, counter=1)[:7])                         # length
+    bench.frame(command_bytes(trolley=10000, counter=1) + b"\x00", check=False)      # length 9 (bad DLC)
+    bench.frame(command_bytes(trolley=10000, counter=1), can_id=0x7FF)               # unknown id
+    bench.frame(command_bytes(trolley=10000, counter=1), is_extended_id=True)        # extended id
+    bench.frame(b"", is_remote_frame=True, dlc=8)                                    # remote frame
+    bench.frame(proto.encode_status(proto.CraneStatus(CraneState.READY, FaultBits.NONE, LimitBits.NONE, 0, 0,
+                                                      True, 1)), can_id=proto.STATUS_ID)   # echo: ignored
+    bench.tick(200)
+    assert bench.verdicts() == [WireVerdict.VALID, WireVerdict.CRC, WireVerdict.STALE, WireVerdict.STALE,
+                                WireVerdict.LENGTH, WireVerdict.LENGTH, WireVerdict.UNKNOWN_ID,
+                                WireVerdict.FORMAT, WireVerdict.FORMAT]
+    c = bench.emu.counters
+    assert (c["rx_valid"], c["rx_crc"], c["rx_stale"], c["rx_length"], c["rx_unknown_id"], c["rx_format"],
+            c["rx_echoes"]) == (1, 1, 2, 2, 1, 2, 1)
+    assert bench.emu.state == CraneState.READY
+    assert all(d.v_mps == 0.0 and d.x_m == bench.emu.config.initial_position(a) for a, d in bench.emu.drives.items())
+    # the status frame of that period flagged crc and stale, with the count; the next one is clean
+    statuses = [decode_status_by_hand(bytes(m.data)) for m in bench.bus.sent if m.arbitration_id == proto.STATUS_ID]
+    flagged = [s for s in statuses if s[1] & (FaultBits.CRC | FaultBits.STALE_COUNTER)]
+    assert flagged and flagged[0][1] & FaultBits.CRC and flagged[0][1] & FaultBits.STALE_COUNTER
+    assert flagged[0][2] == 1 and statuses[-1][1] == 0
+    # counter 1 is still fresh: the interface works after the garbage
+    bench.command(4000)
+    bench.counter = 2
+    bench.run(0.5, trolley=4000)
+    assert bench.emu.state == CraneState.REMOTE_ACTIVE and bench.trolley.v_mps > 0.1
+
+
+def test_overspeed_requests_are_clamped_and_flagged():
+    bench = booted()
+    bench.run(2.0, trolley=15000)
+    assert bench.trolley.v_mps == pytest.approx(0.5, abs=1e-3)          # 100 % of rated, not 150 %
+    assert FaultBits.OVERSPEED_REQUEST in bench.emu.reported_faults()
+    bench.run(0.05, trolley=-32768)
+    assert bench.trolley.cmd_mps == -0.5
+    bench.run(0.05, trolley=10000)
+    assert FaultBits.OVERSPEED_REQUEST not in bench.emu.reported_faults()
+    assert bench.emu.state == CraneState.REMOTE_ACTIVE                   # not a latched fault
+
+
+def test_limit_switch_bit():
+    bench = booted(initial_position_m={"x": 4.9, "y": 0.0, "z": 1.5})
+    bench.run(2.0, trolley=10000)
+    assert bench.emu.limits() == LimitBits.TROLLEY_MAX
+    assert FaultBits.LIMIT_SWITCH in bench.emu.reported_faults() and bench.trolley.v_mps == 0.0
+    bench.run(1.5, trolley=-5000)
+    assert bench.emu.limits() == LimitBits.NONE and bench.trolley.v_mps < 0
+
+
+def test_estop_latches_ramps_and_clears_only_after_release_and_edge():
+    bench = booted()
+    bench.run(1.0, trolley=5000)
+    old, bench.emu.faults = bench.emu.faults, FaultSettings(estop=True)
+    bench.emu.on_faults_changed(old, bench.emu.faults)
+    assert bench.emu.latched == FaultBits.ESTOP and bench.emu.state == CraneState.STOPPING
+    bench.run(1.5, trolley=5000)
+    assert bench.emu.state == CraneState.FAULT and bench.trolley.v_mps == 0.0
+    bench.run(0.05, enable=False)
+    bench.run(0.1, trolley=5000)
+    assert bench.emu.state == CraneState.FAULT                            # e-stop still open
+    old, bench.emu.faults = bench.emu.faults, FaultSettings()
+    bench.emu.on_faults_changed(old, bench.emu.faults)
+    bench.run(0.1, trolley=5000)
+    assert bench.emu.state == CraneState.FAULT                            # needs a fresh edge
+    bench.run(0.05, enable=False)
+    bench.run(0.1, trolley=5000)
+    assert bench.emu.state == CraneState.REMOTE_ACTIVE
+
+
+def test_cyclic_frames_and_backplane_samples():
+    bench = booted()
+    bench.bus.sent.clear()
+    bench.tx.samples.clear()
+    bench.tick(1000)
+    ids = [m.arbitration_id for m in bench.bus.sent]
+    assert ids.count(proto.STATUS_ID) == 50 and ids.count(proto.POSITION_BT_ID) == 50
+    assert ids.count(proto.POSITION_H_ID) == 50
+    status = [proto.decode_status(bytes(m.data)) for m in bench.bus.sent if m.arbitration_id == proto.STATUS_ID]
+    assert all(proto.counter_advanced(a.counter, b.counter) for a, b in zip(status, status[1:]))
+    assert {s.state for s in status} == {CraneState.READY}
+    bt = proto.decode_feedback(proto.POSITION_BT_ID, bytes(bench.bus.sent[1].data))
+    assert bt.trolley_mm == pytest.approx(575.87) and bt.bridge_mm == 0.0
+    t_ns, x, y, z = TROLLEY_POSITION.unpack(bench.position.samples[-1])
+    assert (x, y, z) == (0.57587, 0.0, 1.5) and t_ns == bench.now_ns - 1_000_000
+    truth = proto.CRANE_TRUTH.unpack(bench.truth.samples[-1])
+    assert truth[1] == CraneState.READY and truth[2] == 0
+    assert len(bench.tx.samples) == len(bench.bus.sent)
+    tx = WIRE_EVENT.unpack(bench.tx.samples[-1])
+    assert tx[1] == bench.bus.sent[-1].arbitration_id and tx[3] == payload_digest(bytes(bench.bus.sent[-1].data))
+
+
+def test_wire_faults_act_on_received_and_sent_frames():
+    bench = booted()
+    bench.emu.faults = FaultSettings(delay_s=0.02)
+    bench.command(5000)
+    bench.tick(19)
+    assert bench.emu.state == CraneState.READY and bench.rx.samples == []
+    bench.tick(2)
+    assert bench.emu.state == CraneState.REMOTE_ACTIVE
+    assert WIRE_EVENT.unpack(bench.rx.samples[0])[0] >= bench.now_ns - 2_000_000   # stamped on delivery
+    bench.emu.faults = FaultSettings(loss_pct=100.0)
+    bench.tick(25)                                # frames already in the 20 ms delay queue go out
+    bench.bus.sent.clear()
+    bench.run(0.2, trolley=5000)                  # every command lost: the watchdog trips
+    assert bench.emu.latched == FaultBits.WATCHDOG and bench.bus.sent == []
+    assert bench.emu.counters["rx_valid"] == 1 and bench.emu.status()["rx_dropped_by_fault"] == 20
+
+
+# --- configuration ---------------------------------------------------------------------------------
+
+def test_packaged_toml_is_the_dataclass_default_and_rated_speeds_match_the_protocol():
+    assert load_config() == CraneConfig()
+    assert CraneConfig().rated_speeds == proto.DEFAULT_RATED_SPEEDS
+    assert CraneConfig().watchdog_s == pytest.approx(0.03)
+
+
+@pytest.mark.parametrize("text, key", [
+    ("[plc]\ncommand_period = 0.01\n", "plc.command_period"),
+    ("[plc]\ncommand_period_s = -0.01\n", "plc.command_period_s"),
+    ("[plc]\nwatchdog_periods = 2.5\n", "plc.watchdog_periods"),
+    ("[plc]\nchannel = 'udp_multicast:10.1.1.1:43200'\n", "239.0.0.0/8"),
+    ("[axes.trolley]\ntau_c_s = 0\n", "axes.trolley.tau_c_s"),
+    ("[axes.gantry]\ntau_c_s = 0.1\n", "axes.gantry"),
+    ("[axes.hoist]\nmin_m = 5.0\n", "axes.hoist"),
+    ("[initial_position_m]\nx = 7.0\n", "initial_position_m.x"),
+    ("[initial_position_m]\nx = 'a'\n", "initial_position_m.x"),
+])
+def test_bad_config_names_the_key(tmp_path, text, key):
+    path = tmp_path / "crane.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=key.replace(".", r"\.").replace("/", "/")):
+        load_config(path)
+
+
+def test_config_file_overrides_key_by_key(tmp_path):
+    path = tmp_path / "crane.toml"
+    path.write_text("[plc]\ncommand_period_s = 0.004\n[axes.trolley]\ntau_c_s = 4.0\n")
+    config = load_config(path)
+    assert config.command_period_s == 0.004 and config.axes["trolley"].tau_c_s == 4.0
+    assert config.axes["trolley"].rated_speed_mps == 0.5 and config.axes["hoist"].tau_c_s == 0.1
+
+
+# --- the real process over udp_multicast ---------------------------------------------------------------
+
+GROUP = "239.74.163.2"
+_next_slot = iter(range(9))      # each emulator of this module: its own CAN port, Zenoh ports, bench
+
+
+class LiveCrane:
+    """A crane emulator subprocess plus a raw CAN bus and a Zenoh session listening to it."""
+
+    def __init__(self, slot: int, *extra: str) -> None:
+        self.port = 43210 + slot
+        self.channel = f"udp_multicast:{GROUP}:{self.port}"
+        self.backplane = BackplaneConfig(bench=f"crane-test-emu{slot}", base_port=17100 + 10 * slot)
+        self.keys = self.backplane.keys
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "rcbench.emulators.crane", "--channel", self.channel,
+             "--bench", self.backplane.bench, "--base-port", str(self.backplane.base_port), *extra],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        self.bus = can.Bus(interface="udp_multicast", channel=GROUP, port=self.port, hop_limit=0, fd=False)
+        self.session = open_session(self.backplane, None)
+        self.lock = threading.Lock()
+        self.samples: dict[str, list[bytes]] = {"rx": [], "truth": [], "position": [], "status": []}
+        self._subs = [self.session.declare_subscriber(key, self._collector(name)) for name, key in (
+            ("rx", self.keys.wire_rx("crane")), ("truth", self.keys.truth("crane")),
+            ("position", self.keys.trolley_position), ("status", self.keys.status("crane")))]
+        self.counter = 0
+        self.sent: list[tuple[int, bytes]] = []     # (monotonic ns before send, payload)
+
+    def _collector(self, name: str):
+        def collect(sample) -> None:
+            with self.lock:
+                self.samples[name].append(bytes(sample.payload.to_bytes()))
+        return collect
+
+    def taken(self, name: str) -> list[bytes]:
+        with self.lock:
+            return list(self.samples[name])
+
+    def send_raw(self, data: bytes, can_id: int = proto.COMMAND_ID, **kw) -> None:
+        msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=kw.pop("is_extended_id", False), **kw)
+        t_ns = time.monotonic_ns()
+        self.bus.send(msg)
+        self.sent.append((t_ns, data))
+
+    def command(self, trolley: int = 0, enable: bool = True) -> None:
+        self.send_raw(command_bytes(trolley=trolley, enable=enable, counter=self.counter))
+        self.counter = (self.counter + 1) % 16
+
+    def drain_status(self) -> list[tuple[int, int, int, int]]:
+        out = []
+        while True:
+            try:
+                msg = self.bus.recv(timeout=0)
+            except can.CanOperationError:      # the flood test's non-frame datagrams
+                continue
+            if msg is None:
+                break
+            if msg.arbitration_id == proto.STATUS_ID:
+                out.append(decode_status_by_hand(bytes(msg.data)))
+        return out
+
+    def stream(self, seconds: float, trolley: int = 0, enable: bool = True) -> list[tuple[int, int, int, int]]:
+        """Command every 10 ms for ``seconds`` (absolute deadlines); the status frames seen meanwhile."""
+        statuses = []
+        deadline = time.monotonic()
+        end = deadline + seconds
+        while deadline < end:
+            self.command(trolley, enable)
+            statuses += self.drain_status()
+            deadline += 0.01
+            time.sleep(max(0.0, deadline - time.monotonic()))
+        return statuses + self.drain_status()
+
+    def wait_state(self, state: CraneState, timeout_s: float = 15.0, **stream_kw) -> None:
+        """Until a status frame shows ``state`` (and the backplane delivers the emulator's truth)."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if not self.taken("truth"):
+                self._idle(0.02)
+                continue
+            if self.proc.poll() is not None:
+                raise AssertionError(f"emulator exited: {self.proc.stderr.read()}")
+            statuses = self.stream(0.05, **stream_kw) if stream_kw else self._idle(0.05)
+            if statuses and statuses[-1][0] == state:
+                return
+        raise AssertionError(f"crane never reached {state.name}")
+
+    def _idle(self, seconds: float):
+        time.sleep(seconds)
+        return self.drain_status()
+
+    def truth(self) -> list[tuple]:
+        return [proto.CRANE_TRUTH.unpack(s) for s in self.taken("truth")]
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for sub in self._subs:
+            sub.undeclare()
+        self.session.close()
+        self.bus.shutdown()
+
+
+@pytest.fixture
+def live():
+    started: list[LiveCrane] = []
+
+    def start(*extra: str) -> LiveCrane:
+        crane = LiveCrane(next(_next_slot), *extra)
+        started.append(crane)
+        return crane
+
+    yield start
+    for crane in started:
+        crane.close()
+
+
+STATE_IDX, FAULT_IDX = 1, 2
+TROLLEY_V_IDX = 3 + 3 + 1          # t, state, faults, 3 x cmd, then bridge_v, trolley_v
+TROLLEY_CMD_IDX = 3 + 1
+
+
+@pytest.mark.slow
+def test_live_activation_speed_tracking_and_trolley_position(live):
+    crane = live("--initial-x-m", "1.0")
+    crane.wait_state(CraneState.READY)
+    t_start = time.monotonic_ns()
+    crane.stream(1.5, trolley=5000)                      # 0.25 m/s
+    crane.stream(0.1, trolley=0)
+    truth = crane.truth()
+    active = [s for s in truth if s[0] >= t_start and s[STATE_IDX] == CraneState.REMOTE_ACTIVE]
+    assert active, "never REMOTE_ACTIVE"
+    t0 = next(s[0] for s in active if s[TROLLEY_CMD_IDX] > 0)
+    # speed vs. the analytic ramp (0.5 m/s^2) + lag (tau_c = 0.1 s), over the first second of motion
+    errors = [abs(s[TROLLEY_V_IDX] - ramp_lag_response((s[0] - t0) / 1e9, 0.5, 0.25, 0.1))
+              for s in active if t0 <= s[0] < t0 + 1_000_000_000]
+    assert len(errors) > 500 and max(errors) < 0.01
+    # the trolley position on Zenoh: starts at the configured x and moved about 0.3 m
+    positions = [TROLLEY_POSITION.unpack(p) for p in crane.taken("position")]
+    assert positions[0][1:] == (1.0, 0.0, 1.5)
+    assert 0.25 < positions[-1][1] - 1.0 < 0.40
+    # the CAN position feedback gives the speed by differencing (0.01 mm resolution)
+    feedback = []
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end:
+        crane.command(5000)
+        while (msg := crane.bus.recv(timeout=0.01)) is not None:
+            if msg.arbitration_id == proto.POSITION_BT_ID:
+                data = bytes(msg.data)
+                assert data[7] == ref_crc8(data[:7])
+                trolley_raw = int.from_bytes(data[3:6], "little", signed=True)
+                feedback.append((msg.timestamp, trolley_raw * 0.01e-3))
+    speeds = [(b[1] - a[1]) / (b[0] - a[0]) for a, b in zip(feedback, feedback[1:])]
+    assert speeds and abs(sorted(speeds)[len(speeds) // 2] - 0.25) < 0.02
+    # every command got a wire_rx event with our payload's digest and verdict VALID
+    rx = [WIRE_EVENT.unpack(s) for s in crane.taken("rx")]
+    digests = {payload_digest(d) for _, d in crane.sent}
+    assert {e[3] for e in rx} <= digests and {e[4] for e in rx} == {WireVerdict.VALID}
+
+
+@pytest.mark.slow
+def test_live_watchdog_trip_timing_ramp_and_reenable(live):
+    crane = live()
+    crane.wait_state(CraneState.REMOTE_ACTIVE, trolley=5000)
+    crane.stream(1.0, trolley=5000)
+    last_payload = crane.sent[-1][1]
+    time.sleep(0.5)                                       # silence
+    statuses = crane.drain_status()
+    assert statuses[-1][0] == CraneState.STOPPING and statuses[-1][1] & FaultBits.WATCHDOG
+    rx = [WIRE_EVENT.unpack(s) for s in crane.taken("rx")]
+    last_rx_ns = next(e[0] for e in reversed(rx) if e[3] == payload_digest(last_payload))
+    truth = crane.truth()
+    trip = next(s for s in truth if s[FAULT_IDX] & FaultBits.WATCHDOG)
+    trip_ms = (trip[0] - last_rx_ns) / 1e6
+    assert trip_ms > 30.0                                 # never before 3 command periods
+    assert trip_ms < 100.0                                # generous: a loaded 2-core VM
+    # deceleration at the limit: speed falls ~0.5 m/s^2 (the lag delays, does not change, the slope)
+    after = [s for s in truth if trip[0] + 150e6 <= s[0] <= trip[0] + 350e6]
+    slope = (after[-1][TROLLEY_V_IDX] - after[0][TROLLEY_V_IDX]) / ((after[-1][0] - after[0][0]) / 1e9)
+    assert slope == pytest.approx(-0.5, rel=0.1)
+    crane.wait_state(CraneState.FAULT, timeout_s=3.0)
+    # Enable high alone does not clear; low then high does
+    statuses = crane.stream(0.3, trolley=5000)
+    assert {s[0] for s in statuses} == {CraneState.FAULT}
+    crane.stream(0.1, enable=False)
+    crane.wait_state(CraneState.REMOTE_ACTIVE, timeout_s=3.0, trolley=5000)
+    print(f"\nwatchdog trip {trip_ms:.2f} ms after the last valid command's receive stamp")
+
+
+@pytest.mark.slow
+def test_live_garbage_flood_neither_crashes_nor_moves(live):
+    crane = live()
+    crane.wait_state(CraneState.READY)
+    crane.command(0, enable=False)                        # counter 0 accepted: later repeats are stale
+    time.sleep(0.05)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+    try:
+        for i in range(600):
+            crane.send_raw(command_bytes(trolley=10000, counter=1, corrupt_crc=True))      # bad crc
+            crane.send_raw(command_bytes(trolley=10000, counter=0))                        # stale
+            crane.send_raw(command_bytes(trolley=10000, counter=1)[: i % 8])               # short
+            crane.send_raw(command_bytes(trolley=10000, counter=1), can_id=0x100 + i % 32)  # other ids
+            crane.send_raw(command_bytes(trolley=10000, counter=1), is_extended_id=True)  # extended
+            raw.sendto(os.urandom(1 + i % 40), (GROUP, crane.port))                        # not a frame
+            if i % 50 == 0:
+                time.sleep(0.005)
+    finally:
+        raw.close()
+    time.sleep(0.5)
+    assert crane.proc.poll() is None, crane.proc.stderr.read()
+    statuses = crane.drain_status()
+    assert statuses and {s[0] for s in statuses} == {CraneState.READY}
+    truth = crane.truth()
+    assert any(s[FAULT_IDX] & FaultBits.CRC for s in truth) and any(s[FAULT_IDX] & FaultBits.STALE_COUNTER for s in truth)
+    assert all(s[TROLLEY_V_IDX] == 0.0 and s[STATE_IDX] == CraneState.READY for s in truth[-800:])
+    positions = {TROLLEY_POSITION.unpack(p)[1:] for p in crane.taken("position")}
+    assert positions == {(0.57587, 0.0, 1.5)}
+    time.sleep(0.3)
+    status = json.loads(crane.taken("status")[-1])
+    assert status["rx_crc"] > 100 and status["rx_stale"] > 100 and status["rx_length"] > 100
+    assert status["rx_unknown_id"] > 100 and status["rx_format"] > 100 and status["rx_undecodable"] > 100
+    assert status["rx_valid"] == 1
+    last = crane.drain_status()[-1]                             # crc / stale counts, modulo 256
+    assert (last[2], last[3]) == (status["rx_crc"] % 256, status["rx_stale"] % 256)
+    # still serving: counter 1 is fresh
+    crane.counter = 1
+    crane.wait_state(CraneState.REMOTE_ACTIVE, timeout_s=3.0, trolley=1000)
+
+
+@pytest.mark.slow
+def test_live_estop_over_zenoh(live):
+    crane = live()
+    crane.wait_state(CraneState.REMOTE_ACTIVE, trolley=5000)
+    crane.stream(0.8, trolley=5000)
+    crane.session.put(crane.keys.fault("crane"), json.dumps({"estop": True}))
+    statuses = crane.stream(0.3, trolley=5000)
+    assert statuses[-1][0] == CraneState.STOPPING and statuses[-1][1] & FaultBits.ESTOP
+    crane.wait_state(CraneState.FAULT, timeout_s=3.0, trolley=5000)
+    crane.stream(0.05, enable=False)
+    statuses = crane.stream(0.2, trolley=5000)
+    assert statuses[-1][0] == CraneState.FAULT                   # e-stop still open
+    crane.session.put(crane.keys.fault("crane"), json.dumps({"estop": False}))
+    crane.stream(0.1, enable=False)
+    crane.wait_state(CraneState.REMOTE_ACTIVE, timeout_s=3.0, trolley=5000)
+    assert crane.truth()[-1][FAULT_IDX] == 0

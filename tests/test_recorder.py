@@ -1,0 +1,231 @@
+"""Recorder round trip, read back independently (plain mcap reader + struct), and kill resilience."""
+
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+
+from rcbench.harness import recording_schema as rs
+from rcbench.harness.recorder import Recorder, default_metadata
+from rcbench.protocols.backplane import BackplaneConfig, WIRE_EVENT, open_session, payload_digest
+
+CYCLE_FMT = "<qq" + "d" * 14 + "BBB"       # written out here on purpose: not taken from the schema module
+
+
+def _cycle_values(k, t):
+    return (t, k, k * 0.004, 0.1, 0.01, 0.09, 0.4 + k * 1e-4, 0.4 + k * 1e-4, 0.09, 12.5, 12.0, 0.02, 0.02,
+            0.35, 0.019, 0.002, 2, 0, 0)
+
+
+def test_round_trip_independent_reader(tmp_path):
+    path = tmp_path / "r.mcap"
+    meta = default_metadata({"parameters": {"K_e": 200.0}})
+    rec = Recorder(path, None, meta, {"suite.toml": b"name = 'x'\n", "crane.dbc": b"VERSION \"\"\n"})
+    rec.start()
+    rec.trial_start("A", {"v_peak_mps": 0.15})
+    t0 = time.monotonic_ns()
+    pose = struct.pack("<6d", 575.87, 0.05, 397.56, 3.14159, 0.0, 3.14159)
+    for k in range(200):
+        t = t0 + k * 4_000_000
+        rec.udp_tx(t + 1000, 30002, pose)
+        rec.can_tx(t + 2000, 0x101, bytes([k & 0xFF] * 8))
+        rec.timing(k, t - 10_000, t, 150_000, 1 if k == 7 else 0)
+        rec.cycle(*_cycle_values(k, t))
+    rec.event("warning", "force high", force_N=80.5)
+    rec.trial_end("A", {"stop_reason": None})
+    stats = rec.close()
+    assert stats.frames_dropped == 0 and stats.messages_written == 200 * 4 + 3
+
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        by_topic = {c.topic: c for c in summary.channels.values()}
+        schema = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+        assert by_topic["/control/cycle"].message_encoding == "ros1"
+        assert schema["/control/cycle"].encoding == "ros1msg"
+        assert schema["/control/cycle"].data.decode().splitlines()[:2] == ["int64 t_ns", "int64 cycle"]
+        assert schema["/wire/udp/tx"].data.decode().splitlines()[-1] == "uint8[] data"
+        assert schema["/events"].name == "foxglove.Log" and schema["/events"].encoding == "jsonschema"
+        assert by_topic["/events"].message_encoding == "json"
+        assert summary.chunk_indexes and all(ci.compression == "zstd" for ci in summary.chunk_indexes)
+        cycles, udp, can, timing, trial, events = [], [], [], [], [], []
+        for sch, ch, msg in reader.iter_messages():
+            if ch.topic == "/control/cycle":
+                cycles.append((msg.log_time, struct.unpack(CYCLE_FMT, msg.data)))
+            elif ch.topic == "/wire/udp/tx":
+                t_ns, port, digest, n = struct.unpack_from("<qIQI", msg.data)
+                udp.append((t_ns, port, digest, msg.data[24:24 + n]))
+                assert len(msg.data) == 24 + n
+            elif ch.topic == "/wire/can/tx":
+                can.append(struct.unpack_from("<qIQI", msg.data))
+            elif ch.topic == "/control/timing":
+                timing.append(struct.unpack("<qqqqB", msg.data))
+            elif ch.topic == "/trial":
+                trial.append(json.loads(msg.data))
+            elif ch.topic == "/events":
+                events.append(json.loads(msg.data))
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        attachments = {a.name: a.data for a in reader.iter_attachments()}
+    assert len(cycles) == 200
+    assert cycles[5][1] == _cycle_values(5, t0 + 5 * 4_000_000)
+    assert cycles[5][0] == t0 + 5 * 4_000_000                        # log time = the cycle's t_ns
+    assert udp[0][1:] == (30002, payload_digest(pose), pose)
+    assert can[3][1] == 0x101 and can[3][2] == payload_digest(bytes([3] * 8))
+    assert [t[4] for t in timing].count(1) == 1 and timing[7][4] == 1
+    assert [r["kind"] for r in trial] == ["start", "end"] and trial[0]["spec"] == {"v_peak_mps": 0.15}
+    assert events[0]["level"] == 3 and events[0]["name"] == "harness" and "force high" in events[0]["message"]
+    assert set(events[0]["timestamp"]) == {"sec", "nsec"}
+    assert attachments == {"suite.toml": b"name = 'x'\n", "crane.dbc": b"VERSION \"\"\n"}
+    assert metadata["parameters"] == {"K_e": "200.0"}
+    assert {"host", "python", "versions", "git", "recording", "recorder_stats"} <= set(metadata)
+    assert metadata["recorder_stats"]["frames_dropped"] == "0"
+
+
+@pytest.mark.slow
+def test_sigkill_of_writer_keeps_all_but_the_last_second(tmp_path):
+    path = tmp_path / "killed.mcap"
+    rec = Recorder(path, None, {}, {}, flush_period_s=0.5)
+    rec.start()
+    deadline = time.monotonic() + 2.5
+    k = 0
+    while time.monotonic() < deadline:
+        rec.cycle(*_cycle_values(k, time.monotonic_ns()))
+        k += 1
+        time.sleep(0.001)
+    kill_ns = time.monotonic_ns()
+    os.kill(rec.writer_pid, signal.SIGKILL)
+    time.sleep(0.2)
+    # the control side keeps going: no exception, drops counted
+    for j in range(50):
+        rec.cycle(*_cycle_values(k + j, time.monotonic_ns()))
+    stats = rec.close()
+    assert stats.frames_dropped >= 50
+    # everything older than ~1 s before the kill is on disk, read by an independent streaming reader
+    times = []
+    with open(path, "rb") as f:
+        try:
+            for r in StreamReader(f).records:
+                if type(r).__name__ == "Message":
+                    times.append(struct.unpack_from("<qq", r.data))
+        except Exception:
+            pass      # the file ends mid-record or without a footer: what came before counts
+    assert times, "nothing readable"
+    ts = [t for t, _ in times]
+    cycles = sorted(c for _, c in times)
+    assert max(ts) >= kill_ns - 1_000_000_000
+    assert cycles == list(range(len(cycles)))          # no gap: every cycle up to the last flushed one
+
+
+@pytest.mark.slow
+def test_sigkill_of_harness_leaves_a_complete_file(tmp_path):
+    path = tmp_path / "harness_killed.mcap"
+    script = textwrap.dedent(f"""
+        import time, sys
+        from rcbench.harness.recorder import Recorder
+        rec = Recorder({str(path)!r}, None, {{}}, {{}})
+        rec.start()
+        print(rec.writer_pid, flush=True)
+        k = 0
+        while True:
+            t = time.monotonic_ns()
+            rec.cycle(t, k, 0.0, *([0.0] * 13), 0, 0, 0)
+            k += 1
+            time.sleep(0.002)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        writer_pid = int(proc.stdout.readline())
+        time.sleep(1.5)
+        proc.kill()
+        proc.wait(timeout=10)
+        for _ in range(100):      # the writer sees EOF, finishes the file and exits
+            try:
+                os.kill(writer_pid, 0)
+                time.sleep(0.1)
+            except ProcessLookupError:
+                break
+        else:
+            os.kill(writer_pid, signal.SIGKILL)
+            pytest.fail("writer did not exit after the harness died")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()          # complete: footer and summary present
+    cid = next(c.id for c in summary.channels.values() if c.topic == "/control/cycle")
+    assert summary.statistics.channel_message_counts[cid] > 300
+
+
+@pytest.mark.slow
+def test_full_pipe_drops_and_counts_without_blocking(tmp_path):
+    rec = Recorder(tmp_path / "stall.mcap", None, {}, {}, pipe_size=65536)
+    rec.start()
+    os.kill(rec.writer_pid, signal.SIGSTOP)       # a stalled writer
+    try:
+        worst = 0.0
+        for k in range(5000):
+            t0 = time.perf_counter()
+            rec.cycle(*_cycle_values(k, time.monotonic_ns()))
+            worst = max(worst, time.perf_counter() - t0)
+        assert rec.dropped > 0
+        assert worst < 0.05          # never blocked (a generous bound: no write ever waits for the writer)
+    finally:
+        os.kill(rec.writer_pid, signal.SIGCONT)
+    stats = rec.close()
+    assert stats.frames_dropped == rec.dropped > 0
+    with open(tmp_path / "stall.mcap", "rb") as f:
+        reader = make_reader(f)
+        logs = [json.loads(m.data) for _, ch, m in reader.iter_messages(topics=["/events"])]
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert any("dropped" in e["message"] for e in logs)
+    assert int(meta["recorder_stats"]["frames_dropped"]) == stats.frames_dropped
+
+
+@pytest.mark.slow
+def test_zenoh_telemetry_recorded_with_receive_time(tmp_path):
+    bp = BackplaneConfig(bench="rec-test-zenoh", base_port=17300)
+    rec = Recorder(tmp_path / "z.mcap", bp, {}, {})
+    rec.start()
+    session = open_session(bp, "iiwa")
+    try:
+        keys = bp.keys
+        pub_rx = session.declare_publisher(keys.wire_rx("iiwa"))
+        pub_ev = session.declare_publisher(keys.events("iiwa"))
+        time.sleep(1.0)     # discovery
+        sent = []
+        for k in range(20):
+            t = time.monotonic_ns()
+            payload = WIRE_EVENT.pack(t, 30002, 48, 1234 + k, 0)
+            pub_rx.put(payload)
+            sent.append(payload)
+            time.sleep(0.01)
+        pub_ev.put(json.dumps({"t_ns": time.monotonic_ns(), "level": "warning", "emulator": "iiwa",
+                               "message": "datagram ignored", "length": 47}))
+        session.put(keys.truth("iiwa"), b"\x01\x02\x03")
+        time.sleep(0.5)
+    finally:
+        session.close()
+    stats = rec.close()
+    assert stats.zenoh_samples >= 22
+    got, logs, raw = [], [], []
+    with open(tmp_path / "z.mcap", "rb") as f:
+        for sch, ch, msg in make_reader(f).iter_messages():
+            if ch.topic == "/emulator/iiwa/wire_rx":
+                got.append(msg.data)
+                assert msg.log_time >= struct.unpack_from("<q", msg.data)[0]   # own receive time
+            elif ch.topic == "/emulator/iiwa/events":
+                assert sch.name == "foxglove.Log"
+                logs.append(json.loads(msg.data))
+            elif ch.topic == "/emulator/iiwa/truth":
+                raw.append(msg.data)
+    assert got == sent                                           # stored verbatim
+    assert logs[0]["level"] == 3 and logs[0]["name"] == "iiwa" and '"length": 47' in logs[0]["message"]
+    assert raw == [rs.encode_raw(bp.keys.truth("iiwa"), b"\x01\x02\x03")]
