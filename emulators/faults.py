@@ -100,8 +100,14 @@ class WireFaults(Generic[T]):
             heapq.heappush(self._queue, (now_ns + int(delay_s * 1e9), self._seq, item))
 
     def due(self, now_ns: int) -> Iterator[T]:
+        for _, item in self.due_with_time(now_ns):
+            yield item
+
+    def due_with_time(self, now_ns: int) -> Iterator[tuple[int, T]]:
+        """(delivery time, item) of what is due: the submit time plus any injected delay."""
         while self._queue and self._queue[0][0] <= now_ns:
-            yield heapq.heappop(self._queue)[2]
+            due_ns, _, item = heapq.heappop(self._queue)
+            yield due_ns, item
 
     def clear(self) -> None:
         self._queue.clear()

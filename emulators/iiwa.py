@@ -50,6 +50,7 @@ import numpy as np
 from rcbench.controllers import kinematics as kin
 from rcbench.emulators.base import Emulator
 from rcbench.emulators.faults import FaultSettings, ForceFaults, WireFaults, add_fault_arguments, faults_from_args
+from rcbench.protocols.timestamps import enable_kernel_timestamps, recvfrom_stamped
 from rcbench.protocols.backplane import (CONTACT_FORCE, EE_POSITION, WIRE_EVENT, BackplaneConfig,
                                          DEFAULT_BASE_PORT, DEFAULT_BENCH, payload_digest)
 from rcbench.protocols.iiwa import (COMMAND_PORT, COMMAND_SIZE, DIRECTSERVO_MIN_TRAJECTORY_S, FAST_STATE_PERIOD_S,
@@ -349,6 +350,7 @@ class IiwaEmulator(Emulator):
             sock.close()
             raise OSError(f"iiwa: cannot bind {self.config.bind}:{self.config.command_port}: {exc}") from exc
         sock.setblocking(False)
+        enable_kernel_timestamps(sock)
         self.sock = sock
         s = self.session
         self._force_sub = s.declare_subscriber(self.keys.contact_force, zenoh.handlers.RingChannel(1))
@@ -376,8 +378,8 @@ class IiwaEmulator(Emulator):
         self.last_tick_ns = now_ns
 
         self._receive(now_ns)
-        for payload, source in self.rx_faults.due(now_ns):
-            self._handle_command(now_ns, payload, source)
+        for arrival_ns, (payload, source) in self.rx_faults.due_with_time(now_ns):
+            self._handle_command(now_ns, payload, source, arrival_ns)
         if self._watchdog(now_ns):
             return
 
@@ -404,18 +406,20 @@ class IiwaEmulator(Emulator):
     def _receive(self, now_ns: int) -> None:
         for _ in range(_MAX_DATAGRAMS_PER_TICK):
             try:
-                payload, source = self.sock.recvfrom(2048)
+                payload, source, arrival_ns = recvfrom_stamped(self.sock, 2048)
             except BlockingIOError:
                 return
             except OSError:
                 self.socket_errors += 1
                 return
             self.rx_datagrams += 1
-            self.rx_faults.submit(now_ns, (payload, source), self.faults)
+            # faults act from the kernel's arrival stamp, so wire_rx carries arrival + injected delay
+            self.rx_faults.submit(arrival_ns, (payload, source), self.faults)
 
-    def _handle_command(self, now_ns: int, payload: bytes, source: tuple[str, int]) -> None:
+    def _handle_command(self, now_ns: int, payload: bytes, source: tuple[str, int],
+                        arrival_ns: int | None = None) -> None:
         verdict, detail = self._validate(payload)
-        self._rx_pub.put(WIRE_EVENT.pack(now_ns, self.config.command_port, min(len(payload), 65535),
+        self._rx_pub.put(WIRE_EVENT.pack(now_ns if arrival_ns is None else arrival_ns, self.config.command_port, min(len(payload), 65535),
                                          payload_digest(payload), int(verdict)))
         self.counts[verdict.name.lower()] += 1
         if verdict is not CommandVerdict.VALID:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import mmap
 import struct
 from dataclasses import dataclass, field
@@ -58,6 +57,14 @@ class Recording:
     attachments: dict[str, bytes]
     arrays: dict[str, np.ndarray]               # fixed-layout topics (or wire prefixes), structured arrays
     json: dict[str, list[dict]]                 # JSON topics, decoded
+    _columns: dict = field(default_factory=dict, repr=False)
+
+    def column(self, topic: str, name: str) -> np.ndarray:
+        """One field of a topic as a contiguous array (cached: searchsorted on a strided field copies)."""
+        key = (topic, name)
+        if key not in self._columns:
+            self._columns[key] = np.ascontiguousarray(self.array(topic)[name])
+        return self._columns[key]
 
     def array(self, topic: str) -> np.ndarray:
         """The topic's structured array (empty, with the right dtype, if the file has none)."""
@@ -167,12 +174,10 @@ def _process_chunk(records: bytes, index: dict[int, np.ndarray], channels: _Chan
         offs = offs[(offs >= 0) & (offs + _REC_HEADER <= size)]
         lens = _u64_at(buf, offs + 1)
         ends = offs + _REC_HEADER + lens
-        starts_next = np.append(offs[1:], size)
         gap_from = np.concatenate(([0], ends))
         gap_to = np.concatenate((offs, [size]))
         for a, b in zip(gap_from[gap_from < gap_to].tolist(), gap_to[gap_from < gap_to].tolist()):
             _walk(records, a, b, channels, per_channel)
-        del starts_next
         cids = buf[offs[:, None] + np.array([_REC_HEADER, _REC_HEADER + 1])].reshape(-1).view("<u2")
         order = np.argsort(cids, kind="stable")
         cids_s, offs_s, lens_s = cids[order], offs[order], lens[order]
@@ -457,7 +462,8 @@ def _derive(rec: Recording, window_ns: int) -> _Derived:
         ok = (idx >= 0) & (can_lat >= 0)
         rx_t = can_tx["t_ns"] + can_lat
         f2c[ok] = rx_t[ok] - cyc["t_ns"][idx[ok]]
-    return _Derived(udp_tx["t_ns"], udp_lat, can_tx["t_ns"], can_lat, f2c, len(iiwa_rx) > 0, len(crane_rx) > 0)
+    return _Derived(rec.column("/wire/udp/tx", "t_ns"), udp_lat, rec.column("/wire/can/tx", "t_ns"), can_lat, f2c,
+                    len(iiwa_rx) > 0, len(crane_rx) > 0)
 
 
 def _segments(rec: Recording) -> list[dict]:
@@ -516,9 +522,9 @@ def _criterion(name: str, measured: float | None, limit: Limit, note: str = "",
 def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: _Derived) -> TrialResult:
     a, b = seg["start"], seg["end"]
     cyc_all = rec.array("/control/cycle")
-    cyc = cyc_all[_window(cyc_all["t_ns"], a, b)]
+    cyc = cyc_all[_window(rec.column("/control/cycle", "t_ns"), a, b)]
     tim_all = rec.array("/control/timing")
-    tim = tim_all[_window(tim_all["wake_ns"], a, b)]
+    tim = tim_all[_window(rec.column("/control/timing", "wake_ns"), a, b)]
     trap = spec.trapezoid
     model = _model(suite, spec)
     notes: list[str] = []
@@ -545,7 +551,7 @@ def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: 
     # residual sway: the plant's truth if recorded, else from the gap (payload in contact with the flange)
     win_ns = int(suite.analysis.sway_window_s * 1e9)
     truth_all = rec.array("/plant/truth")
-    truth = truth_all[_window(truth_all["t_ns"], b - win_ns, b)] if len(truth_all) else truth_all
+    truth = truth_all[_window(rec.column("/plant/truth", "t_ns"), b - win_ns, b)] if len(truth_all) else truth_all
     if len(truth) >= 3:
         sway, ts, how = truth["sway_rad"], truth["t_ns"], "from /plant/truth sway angle"
     elif len(cyc) >= 3:
@@ -586,8 +592,8 @@ def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: 
     f2c = f2c[f2c >= 0]
     p = _p99(f2c.astype(np.float64))
     measured["force_to_crane_p99_ms"] = (None if p is None else p / 1e6, "")
-    rx_all = rec.array("/wire/udp/rx")
-    rx_t = rx_all["t_ns"][_window(rx_all["t_ns"], a, b)]
+    rx_all_t = rec.column("/wire/udp/rx", "t_ns")
+    rx_t = rx_all_t[_window(rx_all_t, a, b)]
     if len(rx_t) >= 3:
         ia = np.diff(rx_t).astype(np.float64)
         measured["state_jitter_p99_ms"] = (float(np.percentile(np.abs(ia - np.median(ia)), 99)) / 1e6,
@@ -657,7 +663,3 @@ def analyze(recording: Recording, suite: Suite | None = None) -> SuiteResult:
         timing["state_inter_arrival_ms"] = _stats_ms(np.diff(rx_t).astype(np.float64))
     timing["overruns"] = {"n": int(np.count_nonzero(tim["overrun"])) if len(tim) else 0}
     return SuiteResult(suite.name, results, recording.truncated, warnings, timing)
-
-
-def nan_to_none(x: float) -> float | None:
-    return None if x is None or (isinstance(x, float) and math.isnan(x)) else x

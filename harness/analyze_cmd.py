@@ -33,7 +33,7 @@ def _analyze_one(path: Path, suite_path: Path | None) -> tuple:
     return rec, analyze(rec, suite)
 
 
-def _print_tables(result: SuiteResult, path: Path) -> None:
+def print_tables(result: SuiteResult, path: Path) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
         body = {str(p): r.to_dict() for p, _, r in results}
         print(json.dumps(body if len(results) > 1 else next(iter(body.values())), indent=2, default=str))
     elif len(results) == 1:
-        _print_tables(results[0][2], results[0][0])
+        print_tables(results[0][2], results[0][0])
     else:
         _print_comparison(results[0][2], results[1][2], results[0][0], results[1][0])
     return 0 if all(r.passed for _, _, r in results) else 1

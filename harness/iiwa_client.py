@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rcbench.controllers import kinematics as kin
+from rcbench.protocols.timestamps import enable_kernel_timestamps, recvfrom_stamped
 from rcbench.protocols.iiwa import (COMMAND_PORT, STATE_PORT, CartesianPose, IiwaDecodeError, IiwaState,
                                     decode_state, encode_command, scheme_force_from_wrench)
 
@@ -28,7 +29,7 @@ _MAX_DATAGRAMS_PER_POLL = 1024
 
 @dataclass(frozen=True)
 class ReceivedState:
-    t_ns: int                      # time.monotonic_ns() when read from the socket
+    t_ns: int                      # arrival (kernel stamp, monotonic ns; the read time if unavailable)
     payload: bytes                 # the raw 216 bytes (for the recording)
     state: IiwaState
     source: tuple[str, int]
@@ -72,6 +73,7 @@ class IiwaClient:
             self.sock.close()
             raise OSError(f"iiwa client: cannot bind {bind[0]}:{bind[1]}: {exc}") from exc
         self.sock.setblocking(False)
+        enable_kernel_timestamps(self.sock)
         self.elbow = elbow
         self.start_pose: CartesianPose | None = start_pose
         self.latest: ReceivedState | None = None
@@ -88,12 +90,11 @@ class IiwaClient:
         out: list[ReceivedState] = []
         for _ in range(_MAX_DATAGRAMS_PER_POLL):
             try:
-                payload, source = self.sock.recvfrom(2048)
+                payload, source, t_ns = recvfrom_stamped(self.sock, 2048)   # t_ns: kernel arrival
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:          # e.g. an ICMP error surfaced on the socket: nothing to read
                 break
-            t_ns = time.monotonic_ns()
             if source[0] != self.robot[0]:
                 self.rejected_wrong_source += 1
                 continue

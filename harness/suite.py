@@ -38,7 +38,8 @@ CRITERIA: dict[str, tuple[str, str]] = {
     "final_gap_m": ("m", "|x_r - x_c| at the end, relative to its value at rest before the motion"),
     "residual_sway_deg": ("deg", "sway oscillation about its trend over the last sway_window_s"),
     "watchdog_trips": ("count", "rising edges of the crane's watchdog fault"),
-    "contact_losses": ("count", "F below contact_threshold_N while v_xd > contact_speed_fraction of peak"),
+    "contact_losses": ("count", "F < contact_threshold_N while v_xd > contact_speed_fraction of peak and model F "
+                               "> 2 x threshold"),
     "loop_overruns": ("count", "control cycles that missed their next deadline"),
     "wake_error_p99_ms": ("ms", "p99 of control-loop wake time - scheduled time"),
     "udp_latency_p99_ms": ("ms", "p99 one-way UDP latency harness send -> iiwa receive"),

@@ -277,13 +277,13 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
 
 def report(out: Path, console, wall_s: float, trial_time_s: float, realtime: dict, interrupted: bool) -> int:
     from rcbench.harness.analysis import analyze, load_recording
-    from rcbench.harness.analyze_cmd import print_result
+    from rcbench.harness.analyze_cmd import print_tables
     from rcbench.harness.report import write_report
 
     recording = load_recording(out / "trials.mcap")
     result = analyze(recording)
     write_report(result, recording, out)
-    print_result(result, console)
+    print_tables(result, out / "trials.mcap")
     console.print(f"suite wall time {wall_s:.1f} s for {trial_time_s:.1f} s of trials "
                   f"(overhead {wall_s - trial_time_s:.1f} s); realtime: {realtime}")
     console.print(f"wrote {out / 'trials.mcap'}, {out / 'report.md'}, {out / 'junit.xml'}")
