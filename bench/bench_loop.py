@@ -35,7 +35,7 @@ def scheduled(period_s: float, seconds: float) -> tuple[np.ndarray, int]:
     for k in range(n):
         w = s.wait()
         errors[k] = w.error_ns
-    return errors, s.overruns
+    return errors, s.late_wakeups
 
 
 def stats(errors_ns: np.ndarray) -> dict[str, float]:
@@ -53,14 +53,14 @@ def main() -> None:
         results[f"naive_sleep_{period * 1e3:g}ms"] = stats(naive(period, args.seconds))
         rt = enable_realtime()
         with GcPause():
-            errors, overruns = scheduled(period, args.seconds)
+            errors, late = scheduled(period, args.seconds)
         disable_realtime()
-        results[f"scheduler_{period * 1e3:g}ms"] = stats(errors) | {"overruns": overruns, "realtime": rt["scheduler"]}
+        results[f"scheduler_{period * 1e3:g}ms"] = stats(errors) | {"late_wakeups": late, "realtime": rt["scheduler"]}
     if args.json:
         print(json.dumps(results, indent=2))
         return
     for name, r in results.items():
-        extra = f"  overruns {r['overruns']}  ({r['realtime']})" if "overruns" in r else ""
+        extra = f"  late wake-ups (deadlines skipped) {r['late_wakeups']}  ({r['realtime']})" if "late_wakeups" in r else ""
         print(f"{name:<22} wake error p50 {r['p50_us']:7.1f} us  p99 {r['p99_us']:7.1f} us  max {r['max_us']:8.1f} us{extra}")
 
 

@@ -315,15 +315,23 @@ class DynamicPendulum:
         self.omega_radps = _finite("omega_radps", omega_radps)
 
     def step(self, dt_s: float, ee_x_m: float, trolley_x_m: float,
-             trolley_accel_mps2: float | None = None) -> float:
-        """Advance by ``dt_s`` to the given end-effector and trolley positions; returns ``force_N``."""
+             trolley_accel_mps2: float | None = None, ee_v_mps: float | None = None,
+             trolley_v_mps: float | None = None) -> float:
+        """Advance by ``dt_s`` to the given end-effector and trolley positions; returns ``force_N``.
+
+        ``ee_v_mps`` / ``trolley_v_mps``: the inputs' velocities if the caller knows them (e.g. from
+        time-stamped samples).  Without them they are the positions' differences over ``dt_s``, which is
+        exact for a fixed-step simulation but amplifies sample jitter when ``dt_s`` is short: a 0.05 mm
+        re-sync over 0.1 ms would read as 0.5 m/s in the contact damping.
+        """
         dt_s = _positive("dt_s", dt_s)
         ee_x_m = _finite("ee_x_m", ee_x_m)
         trolley_x_m = _finite("trolley_x_m", trolley_x_m)
         p = self.params
 
-        ee_v = (ee_x_m - self._ee_x_m) / dt_s
-        trolley_v = (trolley_x_m - self._trolley_x_m) / dt_s
+        ee_v = (ee_x_m - self._ee_x_m) / dt_s if ee_v_mps is None else _finite("ee_v_mps", ee_v_mps)
+        trolley_v = ((trolley_x_m - self._trolley_x_m) / dt_s if trolley_v_mps is None
+                     else _finite("trolley_v_mps", trolley_v_mps))
         if trolley_accel_mps2 is None:
             raw = (trolley_v - self._trolley_v_mps) / dt_s
             blend = 1.0 if p.accel_filter_s == 0.0 else dt_s / (p.accel_filter_s + dt_s)
@@ -336,18 +344,20 @@ class DynamicPendulum:
         h = dt_s / n
         theta, omega = self.theta_rad, self.omega_radps
         ee0, xc0 = self._ee_x_m, self._trolley_x_m
+        ee_path_v = (ee_x_m - ee0) / dt_s          # the inputs move linearly over the step ...
+        trolley_path_v = (trolley_x_m - xc0) / dt_s  # ... whatever velocity the damping sees
         for i in range(n):
             t0 = i * h
             # RK4 on (θ, ω); inputs move linearly over the step
-            k1t, k1w = omega, self._alpha(theta, omega, ee0 + ee_v * t0, ee_v, xc0 + trolley_v * t0, trolley_v, accel)
+            k1t, k1w = omega, self._alpha(theta, omega, ee0 + ee_path_v * t0, ee_v, xc0 + trolley_path_v * t0, trolley_v, accel)
             tm = t0 + 0.5 * h
             th2, om2 = theta + 0.5 * h * k1t, omega + 0.5 * h * k1w
-            k2t, k2w = om2, self._alpha(th2, om2, ee0 + ee_v * tm, ee_v, xc0 + trolley_v * tm, trolley_v, accel)
+            k2t, k2w = om2, self._alpha(th2, om2, ee0 + ee_path_v * tm, ee_v, xc0 + trolley_path_v * tm, trolley_v, accel)
             th3, om3 = theta + 0.5 * h * k2t, omega + 0.5 * h * k2w
-            k3t, k3w = om3, self._alpha(th3, om3, ee0 + ee_v * tm, ee_v, xc0 + trolley_v * tm, trolley_v, accel)
+            k3t, k3w = om3, self._alpha(th3, om3, ee0 + ee_path_v * tm, ee_v, xc0 + trolley_path_v * tm, trolley_v, accel)
             t1 = t0 + h
             th4, om4 = theta + h * k3t, omega + h * k3w
-            k4t, k4w = om4, self._alpha(th4, om4, ee0 + ee_v * t1, ee_v, xc0 + trolley_v * t1, trolley_v, accel)
+            k4t, k4w = om4, self._alpha(th4, om4, ee0 + ee_path_v * t1, ee_v, xc0 + trolley_path_v * t1, trolley_v, accel)
             theta += h / 6.0 * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
             omega += h / 6.0 * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
         if not (math.isfinite(theta) and math.isfinite(omega)) or abs(theta) >= math.pi / 2:

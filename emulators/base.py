@@ -22,6 +22,10 @@ from rcbench.protocols.backplane import BackplaneConfig, open_session
 from rcbench.emulators.faults import FaultSettings
 
 STATUS_PERIOD_S = 0.2
+#: Truth telemetry (the emulator's internal state, for the recording) at 250 Hz: the physics topics the
+#: emulators couple through stay at the tick rate, but a 1 kHz truth stream per emulator would cost the
+#: recorder and the backplane more CPU than the 2-core bench can spare.
+TRUTH_PERIOD_S = 0.004
 
 
 class Emulator(ABC):
@@ -47,6 +51,7 @@ class Emulator(ABC):
         self._exit_code = 0
         self.ticks = 0
         self.late_ticks = 0
+        self._next_truth_ns = 0
 
     # --- to implement ---------------------------------------------------------------------------
     @abstractmethod
@@ -138,6 +143,13 @@ class Emulator(ABC):
         return self._exit_code
 
     # --- services for subclasses ----------------------------------------------------------------
+    def truth_due(self, now_ns: int) -> bool:
+        """True once every :data:`TRUTH_PERIOD_S`: when to publish the truth telemetry."""
+        if now_ns < self._next_truth_ns:
+            return False
+        self._next_truth_ns = max(self._next_truth_ns + int(TRUTH_PERIOD_S * 1e9), now_ns)
+        return True
+
     def event(self, level: str, message: str, **fields: Any) -> None:
         """A log line to stderr and to the backplane (the recorder stores these as foxglove.Log)."""
         getattr(self.log, "warning" if level == "warning" else "error" if level == "error" else "info")(

@@ -581,9 +581,10 @@ class CraneEmulator(Emulator):
     def _publish_physics(self, now_ns: int) -> None:
         d = self.drives
         self._pub_position.put(TROLLEY_POSITION.pack(now_ns, d["trolley"].x_m, d["bridge"].x_m, d["hoist"].x_m))
-        self._pub_truth.put(proto.CRANE_TRUTH.pack(
-            now_ns, int(self.state), int(self.reported_faults()),
-            *(d[a].cmd_mps for a in AXES), *(d[a].v_mps for a in AXES), *(d[a].x_m for a in AXES)))
+        if self.truth_due(now_ns):
+            self._pub_truth.put(proto.CRANE_TRUTH.pack(
+                now_ns, int(self.state), int(self.reported_faults()),
+                *(d[a].cmd_mps for a in AXES), *(d[a].v_mps for a in AXES), *(d[a].x_m for a in AXES)))
 
 
 def _monotonic_stamp(timestamp_s: float, realtime_offset_ns: int, fallback_ns: int) -> int:

@@ -387,7 +387,8 @@ class IiwaEmulator(Emulator):
         self._read_contact_force()
         p = self.servo.position_m
         self._ee_pub.put(EE_POSITION.pack(now_ns, float(p[0]), float(p[1]), float(p[2])))
-        self._publish_truth(now_ns)
+        if self.truth_due(now_ns):
+            self._publish_truth(now_ns)
 
         # half a tick of tolerance: the tick nearest the deadline sends (not the one after it)
         if now_ns >= self.next_state_ns - self._half_tick_ns:

@@ -113,6 +113,10 @@ class PlantConfig:
 
 # --- input tracking ----------------------------------------------------------------------------------
 
+#: A plant step shorter than this fraction of the tick is deferred to the next tick.
+MIN_STEP_FRACTION = 0.5
+
+
 class _InputTrack:
     """The latest samples of one position input and its extrapolation to now."""
 
@@ -274,14 +278,15 @@ class PlantEmulator(Emulator):
             dt_s = self.tick_s
         else:
             dt_s = (now_ns - self._last_step_ns) / 1e9
-            if dt_s <= 0.0:
-                return
+            if dt_s < MIN_STEP_FRACTION * self.tick_s:
+                return      # a tick right after a late one: let time accumulate, no tiny steps
         if dt_s > self.config.emulator.max_catchup_s:
             self.catchup_gaps += 1
             dt_s = self.config.emulator.max_catchup_s
         self.max_step_s = max(self.max_step_s, dt_s)
         try:
-            self.pendulum.step(dt_s, ee_x, trolley_x)
+            # velocities from the time-stamped samples, not from differencing over this (jittery) step
+            self.pendulum.step(dt_s, ee_x, trolley_x, ee_v_mps=self._ee.v_mps, trolley_v_mps=self._trolley.v_mps)
         except ValueError as exc:
             # An input jump the contact cannot absorb (e.g. a teleported end-effector): start again.
             self.divergences += 1
@@ -294,9 +299,10 @@ class PlantEmulator(Emulator):
     def _publish(self, now_ns: int) -> None:
         p = self.pendulum
         self._force_pub.put(CONTACT_FORCE.pack(now_ns, p.force_N, 0.0, 0.0))
-        self._truth_pub.put(PLANT_TRUTH.pack(
-            now_ns, p.payload_x_m, self._trolley.z_m - p.payload_drop_m, p.theta_rad, p.omega_radps,
-            p.trolley_x_m, p.ee_x_m, 1 if p.in_contact else 0))
+        if self.truth_due(now_ns):
+            self._truth_pub.put(PLANT_TRUTH.pack(
+                now_ns, p.payload_x_m, self._trolley.z_m - p.payload_drop_m, p.theta_rad, p.omega_radps,
+                p.trolley_x_m, p.ee_x_m, 1 if p.in_contact else 0))
 
     def _warn_ignored_faults(self, faults: FaultSettings) -> None:
         ignored = sorted(k for k in faults.active if k in _NOT_APPLICABLE_FAULTS)

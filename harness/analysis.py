@@ -415,6 +415,16 @@ def _p99(x: np.ndarray) -> float | None:
     return float(np.percentile(x, 99)) if len(x) else None
 
 
+def _runs_at_least(flag: np.ndarray, t_ns: np.ndarray, min_duration_ns: float) -> int:
+    """Number of runs of True lasting at least ``min_duration_ns`` (first to last sample of the run)."""
+    if len(flag) == 0:
+        return 0
+    f = np.concatenate([[0], flag.astype(np.int8), [0]])
+    starts = np.flatnonzero(np.diff(f) == 1)
+    ends = np.flatnonzero(np.diff(f) == -1) - 1
+    return int(np.count_nonzero(t_ns[ends] - t_ns[starts] >= min_duration_ns))
+
+
 def _edges(flag: np.ndarray) -> int:
     """Number of False -> True transitions (a flag already set at the start counts as one)."""
     if len(flag) == 0:
@@ -569,10 +579,14 @@ def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: 
     watchdog = (cyc["crane_faults"] & rs.CRANE_FAULT_BITS["watchdog"]) != 0
     measured["watchdog_trips"] = (float(_edges(watchdog)) if len(cyc) else None, "")
     an = suite.analysis
-    need_contact = (cyc["v_xd_mps"] > an.contact_speed_fraction * trap.v_peak_mps) & (m_f > 2 * an.contact_threshold_N)
+    need_contact = ((cyc["v_xd_mps"] > an.contact_speed_fraction * trap.v_peak_mps)
+                    & (m_f > an.contact_gate_factor * an.contact_threshold_N))
     lost = need_contact & (cyc["force_N"] < an.contact_threshold_N)
-    measured["contact_losses"] = (float(_edges(lost)) if len(cyc) else None, "")
-    measured["loop_overruns"] = (float(np.count_nonzero(tim["overrun"])) if len(tim) else None, "")
+    measured["contact_losses"] = (float(_runs_at_least(lost, cyc["t_ns"], an.contact_min_duration_s * 1e9))
+                                  if len(cyc) else None, "")
+    late = int(np.count_nonzero(tim["overrun"] & rs.OVERRUN_LATE_WAKE)) if len(tim) else 0
+    measured["loop_overruns"] = (float(np.count_nonzero(tim["overrun"] & rs.OVERRUN_COMPUTE)) if len(tim) else None,
+                                 f"{late} late wake-up(s) skipped deadlines (platform stalls)" if late else "")
     wake_err = (tim["wake_ns"] - tim["scheduled_ns"]).astype(np.float64)
     p = _p99(wake_err)
     measured["wake_error_p99_ms"] = (None if p is None else p / 1e6, "")
@@ -646,7 +660,10 @@ def analyze(recording: Recording, suite: Suite | None = None) -> SuiteResult:
         if seen[seg["name"]] > 1:
             r.name = f"{seg['name']}#{seen[seg['name']]}"
         results.append(r)
-    for spec in suite.trials:
+    # The trials the run was asked for (``rcbench trials --trial``), else the whole suite.
+    requested = recording.metadata.get("suite", {}).get("trials")
+    expected = [t for t in suite.trials if t.name in requested.split(",")] if requested else list(suite.trials)
+    for spec in expected:
         if spec.name not in seen:
             results.append(TrialResult(spec.name, spec, [], None, False,
                                        notes=["not in the recording (not run, or the file was cut before it)"]))
@@ -661,5 +678,6 @@ def analyze(recording: Recording, suite: Suite | None = None) -> SuiteResult:
     rx_t = recording.array("/wire/udp/rx")["t_ns"]
     if len(rx_t) >= 2:
         timing["state_inter_arrival_ms"] = _stats_ms(np.diff(rx_t).astype(np.float64))
-    timing["overruns"] = {"n": int(np.count_nonzero(tim["overrun"])) if len(tim) else 0}
+    timing["overruns"] = {"n": int(np.count_nonzero(tim["overrun"] & rs.OVERRUN_COMPUTE)) if len(tim) else 0}
+    timing["late_wakeups"] = {"n": int(np.count_nonzero(tim["overrun"] & rs.OVERRUN_LATE_WAKE)) if len(tim) else 0}
     return SuiteResult(suite.name, results, recording.truncated, warnings, timing)

@@ -37,7 +37,7 @@ def print_tables(result: SuiteResult, path: Path) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    console = Console()
+    console = Console(width=None if Console().is_terminal else 160)
     for w in result.warnings:
         console.print(f"[yellow]warning:[/] {w}")
     for t in result.trials:

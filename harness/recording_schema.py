@@ -22,6 +22,7 @@ import json
 import struct
 from dataclasses import dataclass
 
+from rcbench.protocols.crane import CraneState, FaultBits
 from rcbench.protocols.backplane import (
     CONTACT_FORCE, EE_POSITION, EMULATOR_NAMES, PLANT_TRUTH, TROLLEY_POSITION, WIRE_EVENT, SampleLayout,
 )
@@ -47,20 +48,23 @@ CONTROL_CYCLE = SampleLayout("control_cycle", (
     ("state_age_s", "d"), ("crane_state", "B"), ("crane_faults", "B"), ("supervisor", "B"),
 ))
 #: Loop timing of one cycle: ``scheduled_ns`` the deadline, ``wake_ns`` the actual wake-up,
-#: ``compute_ns`` wake -> work done, ``overrun`` 1 if the cycle missed its next deadline.
+#: ``compute_ns`` wake -> work done, ``overrun``: bit flags, :data:`OVERRUN_COMPUTE` (the cycle's own work
+#: took longer than the period) and :data:`OVERRUN_LATE_WAKE` (the process was woken more than half a
+#: period late and the scheduler skipped deadlines: the platform stalled it, not the controller's work).
 CONTROL_TIMING = SampleLayout("control_timing", (
     ("cycle", "q"), ("scheduled_ns", "q"), ("wake_ns", "q"), ("compute_ns", "q"), ("overrun", "B"),
 ))
+OVERRUN_COMPUTE = 0x01
+OVERRUN_LATE_WAKE = 0x02
 #: Fixed prefix of a harness wire record; ``ident``: UDP port (the peer's) or CAN arbitration id;
 #: ``digest``: :func:`rcbench.protocols.backplane.payload_digest` of ``data`` (UDP payload / CAN data
 #: bytes), the key that matches the emulator's receive stamp.  Followed by ``uint8[] data``.
 WIRE_PREFIX = SampleLayout("wire_record", (("t_ns", "q"), ("ident", "I"), ("digest", "Q")))
 
-#: crane_state values in CONTROL_CYCLE (SPEC 4.2 order); the crane client maps the DBC's state to these.
-CRANE_STATES = ("OFF", "READY", "REMOTE_ACTIVE", "STOPPING", "FAULT")
-#: crane_faults bits in CONTROL_CYCLE (SPEC 4.2 order); the crane client maps the DBC's bits to these.
-CRANE_FAULT_BITS = {"watchdog": 0x01, "crc": 0x02, "stale_counter": 0x04, "over_speed": 0x08,
-                    "limit_switch": 0x10, "estop": 0x20}
+#: crane_state values in CONTROL_CYCLE: the PLC's state as the DBC defines it.
+CRANE_STATES = tuple(state.name for state in sorted(CraneState))   # the DBC's state value table
+#: crane_faults bits in CONTROL_CYCLE: the PLC's status fault bits as the DBC defines them.
+CRANE_FAULT_BITS = {bit.name.lower(): int(bit) for bit in FaultBits if bit}   # the DBC's status bits
 
 # --- JSON schemas ------------------------------------------------------------------------------------
 

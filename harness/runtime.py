@@ -25,15 +25,14 @@ from typing import Callable, Protocol
 from rcbench.controllers.admittance import CraneAdmittance, RobotAdmittance
 from rcbench.controllers.limits import ForceFilter, VelocityLimiter
 from rcbench.controllers.trajectory import Trapezoid
+from rcbench.harness.recording_schema import OVERRUN_COMPUTE, OVERRUN_LATE_WAKE
 from rcbench.harness.scheduler import PeriodicScheduler, Wake
 from rcbench.harness.suite import Suite, TrialSpec
 from rcbench.harness.supervisor import CycleInputs, Stop, StopCode, Supervisor
 
 PROGRESS_PERIOD_S = 0.25
-MOVE_SPEED_MPS = 0.15           # robot speed between trials (returns to the start pose)
-MOVE_RAMP_S = 0.5
-CRANE_HOLD_GAIN_PER_S = 2.0     # crane position hold during moves: v = gain * (target - x_c)
-CRANE_HOLD_TOLERANCE_M = 0.002
+MOVE_SPEED_MPS = 0.2            # robot speed between trials (returns to the start pose), < supervisor 0.25
+MOVE_RAMP_S = 0.3               # 0.67 m/s^2: gentle for the iiwa (its servo allows 5 m/s^2)
 
 
 class Progress(Protocol):
@@ -64,12 +63,12 @@ class TrialOutcome:
     reason: str = ""
     duration_s: float = 0.0
     cycles: int = 0
-    overruns: int = 0
+    late_wakeups: int = 0            # deadlines skipped because the platform woke the loop late
     extra: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
-        return {"completed": self.completed, "stop_code": self.stop_code, "stop_reason": self.reason,
-                "duration_s": self.duration_s, "cycles": self.cycles, "overruns": self.overruns, **self.extra}
+        return {"completed": self.completed, "stop_code": self.stop_code, "stop_reason": self.reason or None,
+                "duration_s": self.duration_s, "cycles": self.cycles, "late_wakeups": self.late_wakeups, **self.extra}
 
 
 class Phase(Protocol):
@@ -104,32 +103,25 @@ class TrialPhase:
 
 
 class MovePhase:
-    """Robot to ``x_target_m`` on a trapezoid; the crane holds ``crane_target_m`` (position loop)."""
+    """Robot to ``x_target_m`` on a trapezoid at ``speed_mps``; the crane at zero speed."""
 
-    def __init__(self, name: str, x_from_m: float, x_target_m: float, crane_target_m: float | None,
-                 speed_mps: float = MOVE_SPEED_MPS, settle_s: float = 0.3) -> None:
+    def __init__(self, name: str, x_from_m: float, x_target_m: float, speed_mps: float = MOVE_SPEED_MPS,
+                 settle_s: float = 0.1) -> None:
         self.name = name
         distance = x_target_m - x_from_m
-        speed = min(speed_mps, max(abs(distance) / (MOVE_RAMP_S + 1e-9), 1e-4))
+        speed = min(speed_mps, max(abs(distance) / MOVE_RAMP_S, 1e-4))
         ramp = min(MOVE_RAMP_S, abs(distance) / speed) if distance else 0.0
         cruise = max(abs(distance) / speed - ramp, 0.0)
         self.profile = Trapezoid(math.copysign(speed, distance) if distance else 0.0, rest_s=0.0, ramp_up_s=ramp,
                                  cruise_s=cruise, ramp_down_s=ramp, duration_s=2 * ramp + cruise + settle_s)
-        self.crane_target_m = crane_target_m
-        self.duration_s = self.profile.duration_s + 10.0      # the crane may take longer; done() decides
+        self.duration_s = self.profile.duration_s
 
     def commands(self, dt_s, t_s, m):
         v = self.profile.velocity(t_s)
-        v_c = 0.0
-        if self.crane_target_m is not None and math.isfinite(m.x_c_m):
-            v_c = CRANE_HOLD_GAIN_PER_S * (self.crane_target_m - m.x_c_m)
-            v_c = max(-MOVE_SPEED_MPS, min(MOVE_SPEED_MPS, v_c))
-        return v, v_c, {"v_xd": v, "v_ar": 0.0, "force_filtered": m.force_N, "v_ac": v_c}
+        return v, 0.0, {"v_xd": v, "v_ar": 0.0, "force_filtered": m.force_N, "v_ac": 0.0}
 
     def done(self, t_s, m):
-        crane_ok = (self.crane_target_m is None or not math.isfinite(m.x_c_m)
-                    or abs(self.crane_target_m - m.x_c_m) < CRANE_HOLD_TOLERANCE_M)
-        return t_s >= self.profile.duration_s and crane_ok or t_s >= self.duration_s
+        return t_s >= self.duration_s
 
 
 class HoldPhase:
@@ -205,10 +197,13 @@ class ControlRuntime:
         return outcome
 
     def move_to_start(self) -> TrialOutcome:
-        """Robot to the suite's start x; crane held above where it was."""
-        x_from = self.x_cmd_m
-        crane_target = self.m.x_c_m + (self.suite.start_x_m - x_from) if math.isfinite(self.m.x_c_m) else None
-        return self.run_phase(MovePhase("move to start", x_from, self.suite.start_x_m, crane_target))
+        """Robot back to the suite's start x, away from the payload; the crane stays where it is.
+
+        Moving the crane back too would swing the payload into the retreating robot.  The next trial
+        starts by bringing payload and end-effector into contact again: the plant emulator's ``align``
+        (on a real bench: the operator).
+        """
+        return self.run_phase(MovePhase("move to start", self.x_cmd_m, self.suite.start_x_m))
 
     def hold(self, duration_s: float, name: str = "hold") -> TrialOutcome:
         return self.run_phase(HoldPhase(name, duration_s))
@@ -252,8 +247,9 @@ class ControlRuntime:
                       m.v_c_mps, (now - m.last_state_ns) / 1e9 if m.last_state_ns else math.nan,
                       m.crane_state, m.crane_faults, int(stop.code) if stop else 0)
             compute_ns = time.monotonic_ns() - now
-            overrun = compute_ns > scheduler.period_ns or wake.missed > 0
-            rec.timing(self.cycle, wake.scheduled_ns, now, compute_ns, int(overrun))
+            overrun = ((OVERRUN_COMPUTE if compute_ns > scheduler.period_ns else 0)
+                       | (OVERRUN_LATE_WAKE if wake.missed else 0))
+            rec.timing(self.cycle, wake.scheduled_ns, now, compute_ns, overrun)
             self.cycle += 1 + wake.missed
             cycles += 1
             if stop is not None:
@@ -268,7 +264,7 @@ class ControlRuntime:
         if stop is not None:
             self.safe_stop(stop)
         outcome = TrialOutcome(phase.name, stop is None, int(stop.code) if stop else 0, stop.reason if stop else "",
-                               t, cycles, scheduler.overruns,
+                               t, cycles, scheduler.late_wakeups,
                                {"x_r_travel_m": self.m.x_r_m - x_r0, "x_c_travel_m": self.m.x_c_m - x_c0})
         if stop is not None:
             self.rec.event("error", f"{phase.name}: supervisor stop: {stop.reason}", stop_code=int(stop.code))

@@ -45,7 +45,7 @@ class PeriodicScheduler:
         self.spin_ns = int(spin_s * 1e9)
         self.cycle = -1
         self._next_ns: int | None = None
-        self.overruns = 0
+        self.late_wakeups = 0
 
     def start(self, t0_ns: int | None = None) -> None:
         self._next_ns = (time.monotonic_ns() if t0_ns is None else t0_ns) + self.period_ns
@@ -58,10 +58,10 @@ class PeriodicScheduler:
         now = time.monotonic_ns()
         missed = 0
         if now > deadline + self.period_ns // 2:
-            # The last cycle ran past this deadline: count it, skip to the next grid point ahead.
+            # Woken (or finished) past this deadline: count it, skip to the next grid point ahead.
             missed = (now - deadline) // self.period_ns + 1
             deadline += missed * self.period_ns
-            self.overruns += 1
+            self.late_wakeups += 1
         remaining = deadline - now - self.spin_ns
         if remaining > 0:
             time.sleep(remaining / 1e9)

@@ -38,9 +38,9 @@ CRITERIA: dict[str, tuple[str, str]] = {
     "final_gap_m": ("m", "|x_r - x_c| at the end, relative to its value at rest before the motion"),
     "residual_sway_deg": ("deg", "sway oscillation about its trend over the last sway_window_s"),
     "watchdog_trips": ("count", "rising edges of the crane's watchdog fault"),
-    "contact_losses": ("count", "F < contact_threshold_N while v_xd > contact_speed_fraction of peak and model F "
-                               "> 2 x threshold"),
-    "loop_overruns": ("count", "control cycles that missed their next deadline"),
+    "contact_losses": ("count", "F < contact_threshold_N for >= contact_min_duration_s while v_xd > "
+                               "contact_speed_fraction of peak and model F > contact_gate_factor x threshold"),
+    "loop_overruns": ("count", "control cycles whose own work (wake -> commands sent) exceeded the period"),
     "wake_error_p99_ms": ("ms", "p99 of control-loop wake time - scheduled time"),
     "udp_latency_p99_ms": ("ms", "p99 one-way UDP latency harness send -> iiwa receive"),
     "can_latency_p99_ms": ("ms", "p99 one-way CAN latency harness send -> crane receive"),
@@ -100,6 +100,8 @@ class Environment:
 class AnalysisSettings:
     contact_threshold_N: float = 1.0
     contact_speed_fraction: float = 0.1
+    contact_gate_factor: float = 5.0      # judge contact only where the model's F > factor x threshold
+    contact_min_duration_s: float = 0.1   # a loss is F below the threshold for at least this long
     sway_window_s: float = 2.0
     latency_match_window_s: float = 0.1   # a receive stamp further than this from its send is no match
 
@@ -276,12 +278,14 @@ def parse_suite(text: str, origin: str = "<suite>") -> Suite:
     if supervisor.x_min_m >= supervisor.x_max_m:
         raise SuiteError(f"supervisor.x_min_m: must be < x_max_m ({supervisor.x_min_m:g} >= {supervisor.x_max_m:g})")
     an_t = _table(data.get("analysis", {}), "analysis")
-    _no_unknown(an_t, {"contact_threshold_N", "contact_speed_fraction", "sway_window_s",
-                       "latency_match_window_s"}, "analysis")
+    _no_unknown(an_t, {"contact_threshold_N", "contact_speed_fraction", "contact_gate_factor",
+                       "contact_min_duration_s", "sway_window_s", "latency_match_window_s"}, "analysis")
     d = AnalysisSettings()
     analysis = AnalysisSettings(
         _number(an_t, "contact_threshold_N", "analysis", default=d.contact_threshold_N, positive=True),
         _number(an_t, "contact_speed_fraction", "analysis", default=d.contact_speed_fraction, positive=True),
+        _number(an_t, "contact_gate_factor", "analysis", default=d.contact_gate_factor, positive=True),
+        _number(an_t, "contact_min_duration_s", "analysis", default=d.contact_min_duration_s, positive=True),
         _number(an_t, "sway_window_s", "analysis", default=d.sway_window_s, positive=True),
         _number(an_t, "latency_match_window_s", "analysis", default=d.latency_match_window_s, positive=True),
     )

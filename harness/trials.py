@@ -239,13 +239,13 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
                     if dead():
                         break
                     runtime.reenable_crane()
-                last = i == len(trials) - 1
+                if i == len(trials) - 1:
+                    break
                 hold = runtime.hold(suite.supervisor.settle_s, f"settle after {spec.name}")
-                if not last:
-                    back = runtime.move_to_start()
-                    if not (hold.completed and back.completed):
-                        console.print(f"[red]could not return to the start pose: {hold.reason or back.reason}[/red]")
-                        break
+                back = runtime.move_to_start() if hold.completed else hold
+                if not back.completed:
+                    console.print(f"[red]could not return to the start pose: {back.reason}[/red]")
+                    break
         iiwa.hold()
         crane.stop_and_disable()
         iiwa.close()
@@ -268,7 +268,7 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
     wall_s = time.monotonic() - t_start
     for o in outcomes:
         console.print(f"trial {o.name}: {'completed' if o.completed else 'STOPPED: ' + o.reason} "
-                      f"({o.cycles} cycles, {o.overruns} overruns)")
+                      f"({o.cycles} cycles, {o.late_wakeups} late wake-ups)")
     if recorder is None:
         return 1
     return report(out, console, wall_s, sum(t.trapezoid.duration_s for t in trials), realtime,

@@ -19,6 +19,8 @@ from dataclasses import replace
 import can
 import pytest
 
+from rcbench.emulators.base import TRUTH_PERIOD_S
+
 from rcbench.emulators.crane import AxisConfig, AxisDrive, CraneConfig, CraneEmulator, load_config
 from rcbench.emulators.faults import FaultSettings
 from rcbench.protocols import crane as proto
@@ -515,7 +517,7 @@ def test_live_activation_speed_tracking_and_trolley_position(live):
     # speed vs. the analytic ramp (0.5 m/s^2) + lag (tau_c = 0.1 s), over the first second of motion
     errors = [abs(s[TROLLEY_V_IDX] - ramp_lag_response((s[0] - t0) / 1e9, 0.5, 0.25, 0.1))
               for s in active if t0 <= s[0] < t0 + 1_000_000_000]
-    assert len(errors) > 500 and max(errors) < 0.01
+    assert len(errors) > 0.5 / TRUTH_PERIOD_S and max(errors) < 0.01     # truth at 250 Hz: > half of 1 s
     # the trolley position on Zenoh: starts at the configured x and moved about 0.3 m
     positions = [TROLLEY_POSITION.unpack(p) for p in crane.taken("position")]
     assert positions[0][1:] == (1.0, 0.0, 1.5)

@@ -45,7 +45,7 @@ def _edit(pattern, repl, count=1):
      "trial[1].criteria.peak_force_N.max: expected a number >= 0, got 'abc'"),
     (_edit(r'^max_force_N = 120.0', 'max_force_N = -5.0'), "supervisor.max_force_N: expected a number > 0, got -5.0"),
     (_edit(r'^max_force_N = 120.0\n', ''), "supervisor.max_force_N: missing"),
-    (_edit(r'^settle_s = 2.0', 'settle_s = 2.0\nsettle_time = 3'), "supervisor.settle_time: unknown key"),
+    (_edit(r'^settle_s = 0.5', 'settle_s = 0.5\nsettle_time = 3'), "supervisor.settle_time: unknown key"),
     (_edit(r'^loop_overruns = \{ max = 0,', 'loop_overruns = { max = -1,'),
      "criteria.loop_overruns.max: expected a number >= 0, got -1"),
     (_edit(r'^loop_overruns = ', 'loop_overrunz = '), "criteria.loop_overrunz: unknown key"),
