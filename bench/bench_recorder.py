@@ -84,7 +84,7 @@ def run_recorder(path: Path, cycles: int, period_s: float, spin: bool = True) ->
             rec.udp_tx(t, 30002, POSE)
             if k % 10 == 0:
                 rec.can_tx(t, 0x101, CAN)
-            rec.timing(k, t, t, 100_000, 0)
+            rec.timing(k, t, t, 100_000, 90_000, 0)
             rec.cycle(*_cycle_values(k, t))
             cost[k] = time.perf_counter_ns() - t0
     finally:
@@ -120,7 +120,7 @@ def run_baseline(path: Path, cycles: int, period_s: float, spin: bool = True) ->
         w.add_message(ids["/wire/udp/tx"], t, rs.encode_wire(t, 30002, payload_digest(POSE), POSE), t)
         if k % 10 == 0:
             w.add_message(ids["/wire/can/tx"], t, rs.encode_wire(t, 0x101, payload_digest(CAN), CAN), t)
-        w.add_message(ids["/control/timing"], t, rs.CONTROL_TIMING.pack(k, t, t, 100_000, 0), t)
+        w.add_message(ids["/control/timing"], t, rs.CONTROL_TIMING.pack(k, t, t, 100_000, 90_000, 0), t)
         w.add_message(ids["/control/cycle"], t, rs.CONTROL_CYCLE.pack(*_cycle_values(k, t)), t)
         if time.monotonic() - last_flush >= 0.5:      # the same 0.5 s durability as the recorder
             w.flush()

@@ -350,6 +350,7 @@ class TrialResult:
     signals: dict[str, np.ndarray] = field(default_factory=dict, repr=False)   # measured, for plots
     model: dict[str, np.ndarray] = field(default_factory=dict, repr=False)     # design model, for plots
     notes: list[str] = field(default_factory=list)
+    superseded: str | None = None   # why a later attempt of the same trial replaces this one
 
     @property
     def passed(self) -> bool:
@@ -374,7 +375,9 @@ class SuiteResult:
 
     @property
     def passed(self) -> bool:
-        return bool(self.trials) and all(t.passed for t in self.trials) and not self.truncated
+        """Every trial's final attempt passes (an attempt superseded after a platform stall does not count)."""
+        judged = [t for t in self.trials if not t.superseded]
+        return bool(judged) and all(t.passed for t in judged) and not self.truncated
 
     def to_dict(self) -> dict[str, Any]:
         return {"suite": self.suite_name, "passed": self.passed, "truncated": self.truncated,
@@ -413,6 +416,20 @@ def match_latency_ns(tx_t: np.ndarray, tx_digest: np.ndarray, rx_t: np.ndarray, 
 
 def _p99(x: np.ndarray) -> float | None:
     return float(np.percentile(x, 99)) if len(x) else None
+
+
+def platform_stalls(tim: np.ndarray) -> dict[str, float]:
+    """Cycles the platform stalled (woken late past a deadline, or preempted mid-cycle) and the longest
+    stall (ms): the late wake-up, or the wall time the thread spent not running."""
+    if len(tim) == 0:
+        return {"cycles": 0, "max_ms": 0.0}
+    flags = tim["overrun"] & (rs.OVERRUN_LATE_WAKE | rs.OVERRUN_PREEMPTED)
+    hit = flags != 0
+    if not np.any(hit):
+        return {"cycles": 0, "max_ms": 0.0}
+    late = (tim["wake_ns"] - tim["scheduled_ns"]).astype(np.float64)
+    off_cpu = (tim["compute_ns"] - tim["cpu_ns"]).astype(np.float64)
+    return {"cycles": int(np.count_nonzero(hit)), "max_ms": float(np.max(np.maximum(late, off_cpu)[hit]) / 1e6)}
 
 
 def _runs_at_least(flag: np.ndarray, t_ns: np.ndarray, min_duration_ns: float) -> int:
@@ -584,9 +601,10 @@ def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: 
     lost = need_contact & (cyc["force_N"] < an.contact_threshold_N)
     measured["contact_losses"] = (float(_runs_at_least(lost, cyc["t_ns"], an.contact_min_duration_s * 1e9))
                                   if len(cyc) else None, "")
-    late = int(np.count_nonzero(tim["overrun"] & rs.OVERRUN_LATE_WAKE)) if len(tim) else 0
+    stalls = platform_stalls(tim)
     measured["loop_overruns"] = (float(np.count_nonzero(tim["overrun"] & rs.OVERRUN_COMPUTE)) if len(tim) else None,
-                                 f"{late} late wake-up(s) skipped deadlines (platform stalls)" if late else "")
+                                 f"platform stalls (not counted): {stalls['cycles']} cycle(s), longest "
+                                 f"{stalls['max_ms']:.1f} ms" if stalls["cycles"] else "")
     wake_err = (tim["wake_ns"] - tim["scheduled_ns"]).astype(np.float64)
     p = _p99(wake_err)
     measured["wake_error_p99_ms"] = (None if p is None else p / 1e6, "")
@@ -632,7 +650,11 @@ def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: 
                                                           "v_ac_mps", "v_c_mps", "x_r_m", "x_c_m")}
     model_sig = {"t_s": model.t_s, "v_xd_mps": model.v_xd_mps, "v_xr_mps": model.v_xr_mps,
                  "force_N": model.force_N, "v_ac_mps": model.v_ac_mps, "v_c_mps": model.v_c_mps}
-    return TrialResult(seg["name"], spec, criteria, stop, seg["complete"], a, b, signals, model_sig, notes)
+    superseded = seg["outcome"].get("superseded") if seg["outcome"] else None
+    if superseded:
+        notes.append(f"superseded: {superseded}")
+    return TrialResult(seg["name"], spec, criteria, stop, seg["complete"], a, b, signals, model_sig, notes,
+                       superseded)
 
 
 def analyze(recording: Recording, suite: Suite | None = None) -> SuiteResult:
@@ -679,5 +701,5 @@ def analyze(recording: Recording, suite: Suite | None = None) -> SuiteResult:
     if len(rx_t) >= 2:
         timing["state_inter_arrival_ms"] = _stats_ms(np.diff(rx_t).astype(np.float64))
     timing["overruns"] = {"n": int(np.count_nonzero(tim["overrun"] & rs.OVERRUN_COMPUTE)) if len(tim) else 0}
-    timing["late_wakeups"] = {"n": int(np.count_nonzero(tim["overrun"] & rs.OVERRUN_LATE_WAKE)) if len(tim) else 0}
+    timing["platform_stalls"] = {"n": platform_stalls(tim)["cycles"]}
     return SuiteResult(suite.name, results, recording.truncated, warnings, timing)

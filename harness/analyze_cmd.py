@@ -41,7 +41,8 @@ def print_tables(result: SuiteResult, path: Path) -> None:
     for w in result.warnings:
         console.print(f"[yellow]warning:[/] {w}")
     for t in result.trials:
-        table = Table(title=f"{path.name} — trial {t.name}: {'PASS' if t.passed else 'FAIL'}"
+        state = ('PASS' if t.passed else 'FAIL') + (f" — superseded: {t.superseded}" if t.superseded else "")
+        table = Table(title=f"{path.name} — trial {t.name}: {state}"
                       + (f" (stopped: {t.stop_reason})" if t.stop_reason else ""), title_justify="left")
         for col in ("criterion", "measured", "limit", "unit", "verdict"):
             table.add_column(col, no_wrap=True)

@@ -248,7 +248,7 @@ class Recorder:
         self._add(_CYCLE_FRAME.pack(_CYCLE_SIZE, _TID_CYCLE, values[0], *values), values[0])
 
     def timing(self, *values) -> None:
-        """One ``/control/timing`` sample (cycle, scheduled_ns, wake_ns, compute_ns, overrun); log time =
+        """One ``/control/timing`` sample (cycle, scheduled_ns, wake_ns, compute_ns, cpu_ns, overrun); log time =
         wake_ns."""
         self._add(_TIMING_FRAME.pack(_TIMING_SIZE, _TID_TIMING, values[2], *values), values[2])
 

@@ -48,14 +48,16 @@ CONTROL_CYCLE = SampleLayout("control_cycle", (
     ("state_age_s", "d"), ("crane_state", "B"), ("crane_faults", "B"), ("supervisor", "B"),
 ))
 #: Loop timing of one cycle: ``scheduled_ns`` the deadline, ``wake_ns`` the actual wake-up,
-#: ``compute_ns`` wake -> work done, ``overrun``: bit flags, :data:`OVERRUN_COMPUTE` (the cycle's own work
+#: ``compute_ns`` wake -> work done (wall), ``cpu_ns`` the control thread's CPU time in that interval (a
+#: large ``compute_ns`` with a small ``cpu_ns`` is a stall from outside), ``overrun``: bit flags, :data:`OVERRUN_COMPUTE` (the cycle's own work
 #: took longer than the period) and :data:`OVERRUN_LATE_WAKE` (the process was woken more than half a
 #: period late and the scheduler skipped deadlines: the platform stalled it, not the controller's work).
 CONTROL_TIMING = SampleLayout("control_timing", (
-    ("cycle", "q"), ("scheduled_ns", "q"), ("wake_ns", "q"), ("compute_ns", "q"), ("overrun", "B"),
+    ("cycle", "q"), ("scheduled_ns", "q"), ("wake_ns", "q"), ("compute_ns", "q"), ("cpu_ns", "q"), ("overrun", "B"),
 ))
-OVERRUN_COMPUTE = 0x01
-OVERRUN_LATE_WAKE = 0x02
+OVERRUN_COMPUTE = 0x01       # the cycle took longer than the period AND used that CPU time itself
+OVERRUN_LATE_WAKE = 0x02     # woken late enough that deadlines were skipped
+OVERRUN_PREEMPTED = 0x04     # the cycle took longer than the period but the thread was not running
 #: Fixed prefix of a harness wire record; ``ident``: UDP port (the peer's) or CAN arbitration id;
 #: ``digest``: :func:`rcbench.protocols.backplane.payload_digest` of ``data`` (UDP payload / CAN data
 #: bytes), the key that matches the emulator's receive stamp.  Followed by ``uint8[] data``.

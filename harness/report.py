@@ -21,6 +21,11 @@ def _state(passed: bool | None) -> str:
     return "PASS" if passed else "n/a" if passed is None else "**FAIL**"
 
 
+def _trial_state(trial: TrialResult) -> str:
+    """A trial's verdict; an attempt replaced by a re-run after a platform stall says so."""
+    return ("superseded" if trial.passed is False else "PASS (superseded)") if trial.superseded else _state(trial.passed)
+
+
 def plot_trial(trial: TrialResult, path: Path) -> Path:
     """Three stacked panels as the paper's Fig. 9: v_xd and v_xr; F; v_ac and v_c (model dashed)."""
     import matplotlib
@@ -46,7 +51,7 @@ def plot_trial(trial: TrialResult, path: Path) -> Path:
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("trial time [s]")
-    verdict = "PASS" if trial.passed else "FAIL"
+    verdict = _trial_state(trial).replace("*", "")
     fig.suptitle(f"trial {trial.name}: {trial.spec.description if trial.spec else ''} — {verdict}", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -55,9 +60,10 @@ def plot_trial(trial: TrialResult, path: Path) -> Path:
 
 
 def write_junit(result: SuiteResult, path: Path) -> Path:
-    suite = ET.Element("testsuite", name=f"rcbench.{result.suite_name}", tests=str(len(result.trials)),
-                       failures=str(sum(not t.passed for t in result.trials)))
-    for trial in result.trials:
+    judged = [t for t in result.trials if not t.superseded]
+    suite = ET.Element("testsuite", name=f"rcbench.{result.suite_name}", tests=str(len(judged)),
+                       failures=str(sum(not t.passed for t in judged)))
+    for trial in judged:
         case = ET.SubElement(suite, "testcase", classname=f"rcbench.{result.suite_name}", name=trial.name,
                              time=f"{max(0, trial.t_end_ns - trial.t_start_ns) / 1e9:.3f}")
         if not trial.passed:
@@ -85,12 +91,15 @@ def write_report(result: SuiteResult, recording: Recording, out_dir: str | Path)
     lines = [f"# rcbench report: suite `{result.suite_name}`", "",
              f"Recording: `{recording.path}`" + (" (**truncated**)" if result.truncated else ""), "",
              f"**Verdict: {'PASS' if result.passed else 'FAIL'}** — "
-             f"{sum(t.passed for t in result.trials)} of {len(result.trials)} trials pass.", ""]
+             f"{sum(t.passed for t in result.trials if not t.superseded)} of "
+             f"{sum(not t.superseded for t in result.trials)} trials pass"
+             + (f" ({sum(bool(t.superseded) for t in result.trials)} attempt(s) superseded after a platform "
+                f"stall, shown below)" if any(t.superseded for t in result.trials) else "") + ".", ""]
     if result.warnings:
         lines += ["Warnings:", ""] + [f"- {w}" for w in result.warnings] + [""]
     lines += ["| trial | verdict | failing criteria | stop reason |", "|---|---|---|---|"]
     for t in result.trials:
-        lines.append(f"| {t.name} | {_state(t.passed)} | {', '.join(c.name for c in t.failures()) or '—'} | "
+        lines.append(f"| {t.name} | {_trial_state(t)} | {', '.join(c.name for c in t.failures()) or '—'} | "
                      f"{t.stop_reason or '—'} |")
     lines.append("")
     for t in result.trials:

@@ -25,12 +25,13 @@ from typing import Callable, Protocol
 from rcbench.controllers.admittance import CraneAdmittance, RobotAdmittance
 from rcbench.controllers.limits import ForceFilter, VelocityLimiter
 from rcbench.controllers.trajectory import Trapezoid
-from rcbench.harness.recording_schema import OVERRUN_COMPUTE, OVERRUN_LATE_WAKE
+from rcbench.harness.recording_schema import OVERRUN_COMPUTE, OVERRUN_LATE_WAKE, OVERRUN_PREEMPTED
 from rcbench.harness.scheduler import PeriodicScheduler, Wake
 from rcbench.harness.suite import Suite, TrialSpec
 from rcbench.harness.supervisor import CycleInputs, Stop, StopCode, Supervisor
 
 PROGRESS_PERIOD_S = 0.25
+PROGRESS_MARGIN_NS = 300_000     # slack kept free beyond the spin and the slowest refresh seen
 MOVE_SPEED_MPS = 0.2            # robot speed between trials (returns to the start pose), < supervisor 0.25
 MOVE_RAMP_S = 0.3               # 0.67 m/s^2: gentle for the iiwa (its servo allows 5 m/s^2)
 
@@ -162,6 +163,7 @@ class ControlRuntime:
         self.x_cmd_m = math.nan
         self.v_ac_sent = 0.0
         self.crane_enabled = True
+        self._progress_cost_ns = 2_000_000    # until measured, assume a refresh costs 2 ms
 
     # --- connection ---------------------------------------------------------------------------------
     def connect(self, timeout_s: float = 10.0) -> None:
@@ -186,13 +188,19 @@ class ControlRuntime:
         self.rec.event("info", f"connected: robot at x = {self.x_cmd_m:.4f} m, crane state {self.m.crane_state}")
 
     # --- phases --------------------------------------------------------------------------------------
-    def run_trial(self, spec: TrialSpec) -> TrialOutcome:
+    def run_trial(self, spec: TrialSpec, retry_on_stall_ms: float | None = None) -> TrialOutcome:
+        """One trial.  ``retry_on_stall_ms``: if the platform stalled the loop at least this long, the
+        outcome is marked ``superseded`` (the caller runs the trial again; both attempts are recorded)."""
         if self.align_plant is not None:
             self.align_plant()
         self._reset_trial_measurements()
         self.rec.trial_start(spec.name, spec.to_dict() | {"x_start_m": self.x_cmd_m, "period_s": self.period_s,
                                                          "method": self.method})
         outcome = self.run_phase(TrialPhase(self.suite, spec, self.method), trial=True)
+        stall_ms = outcome.extra["platform_stall_ms"]
+        if retry_on_stall_ms is not None and stall_ms >= retry_on_stall_ms:
+            outcome.extra["superseded"] = (f"platform stall of {stall_ms:.1f} ms (>= {retry_on_stall_ms:g} ms): "
+                                           f"trial run again")
         self.rec.trial_end(spec.name, outcome.as_dict())
         return outcome
 
@@ -218,11 +226,13 @@ class ControlRuntime:
         cycles = 0
         stop: Stop | None = None
         x_r0, x_c0 = self.m.x_r_m, self.m.x_c_m
+        stall_ns = 0          # the longest platform stall seen: a late wake-up, or time spent off the CPU
         # The caller keeps the garbage collector off for the whole suite (scheduler.GcPause).
         scheduler.start()
         while True:
             wake: Wake = scheduler.wait()
             now = wake.wake_ns
+            cpu_start = time.thread_time_ns()
             t = (wake.cycle) * dt
             self._drain(now)
             m = self.m
@@ -247,28 +257,48 @@ class ControlRuntime:
                       m.v_c_mps, (now - m.last_state_ns) / 1e9 if m.last_state_ns else math.nan,
                       m.crane_state, m.crane_faults, int(stop.code) if stop else 0)
             compute_ns = time.monotonic_ns() - now
-            overrun = ((OVERRUN_COMPUTE if compute_ns > scheduler.period_ns else 0)
-                       | (OVERRUN_LATE_WAKE if wake.missed else 0))
-            rec.timing(self.cycle, wake.scheduled_ns, now, compute_ns, overrun)
+            cpu_ns = time.thread_time_ns() - cpu_start
+            overrun = OVERRUN_LATE_WAKE if wake.missed else 0
+            if compute_ns > scheduler.period_ns:
+                # Ours only if the thread really was busy; a stall from outside shows as wall >> CPU time.
+                overrun |= OVERRUN_COMPUTE if cpu_ns > scheduler.period_ns // 2 else OVERRUN_PREEMPTED
+            rec.timing(self.cycle, wake.scheduled_ns, now, compute_ns, cpu_ns, overrun)
+            stall_ns = max(stall_ns, wake.error_ns if wake.missed else 0, compute_ns - cpu_ns)
             self.cycle += 1 + wake.missed
             cycles += 1
             if stop is not None:
                 break
             if phase.done(t, m):
                 break
-            if self.progress is not None and t >= next_progress and \
-                    scheduler.time_to_next_deadline_ns() > 0.6 * scheduler.period_ns:
-                next_progress = t + PROGRESS_PERIOD_S
-                self.progress.update(phase.name, t, phase.duration_s,
-                                     f"F {m.force_N:6.1f} N  v_xr {m.v_xr_mps:+.3f}  v_c {m.v_c_mps:+.3f} m/s")
+            if self.progress is not None and t >= next_progress:
+                next_progress = self._update_progress(scheduler, phase, t, next_progress)
         if stop is not None:
             self.safe_stop(stop)
         outcome = TrialOutcome(phase.name, stop is None, int(stop.code) if stop else 0, stop.reason if stop else "",
                                t, cycles, scheduler.late_wakeups,
-                               {"x_r_travel_m": self.m.x_r_m - x_r0, "x_c_travel_m": self.m.x_c_m - x_c0})
+                               {"x_r_travel_m": self.m.x_r_m - x_r0, "x_c_travel_m": self.m.x_c_m - x_c0,
+                                "platform_stall_ms": stall_ns / 1e6})
         if stop is not None:
             self.rec.event("error", f"{phase.name}: supervisor stop: {stop.reason}", stop_code=int(stop.code))
         return outcome
+
+    def _update_progress(self, scheduler: PeriodicScheduler, phase: Phase, t: float, next_progress: float) -> float:
+        """Refresh the progress display only in slack that outlasts the slowest refresh seen so far.
+
+        Rendering takes a millisecond or more; done at the wrong moment it would make the next wake-up
+        late.  Returns the trial time of the next attempt.
+        """
+        margin_ns = scheduler.spin_ns + PROGRESS_MARGIN_NS
+        if scheduler.time_to_next_deadline_ns() < self._progress_cost_ns + margin_ns:
+            return next_progress                      # no room in this cycle: try the next one
+        m = self.m
+        t0 = time.monotonic_ns()
+        self.progress.update(phase.name, t, phase.duration_s,
+                             f"F {m.force_N:6.1f} N  v_xr {m.v_xr_mps:+.3f}  v_c {m.v_c_mps:+.3f} m/s")
+        cost = time.monotonic_ns() - t0
+        # remember the slowest refresh, forgetting slowly so one outlier does not silence the display
+        self._progress_cost_ns = max(cost, int(self._progress_cost_ns * 0.95))
+        return t + PROGRESS_PERIOD_S
 
     # --- safety ----------------------------------------------------------------------------------------
     def safe_stop(self, stop: Stop) -> None:

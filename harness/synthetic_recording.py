@@ -80,7 +80,7 @@ def write_synthetic_run(recorder: Recorder, suite: Suite, opts: SyntheticOptions
                     sway = math.asin(max(-1.0, min(1.0, (m.x_r_m[k] - m.x_c_m[k]) / R)))
                     recorder.log("/plant/truth", wake, PLANT_TRUTH.pack(wake, x_r[k], -R, sway, 0.0, x_c[k],
                                                                        x_r[k], 1))
-                recorder.timing(cycle_no, sched, wake, 200_000, 1 if k in overruns else 0)
+                recorder.timing(cycle_no, sched, wake, 200_000, 190_000, 1 if k in overruns else 0)
                 recorder.cycle(wake, cycle_no, float(m.t_s[k]), float(m.v_xd_mps[k]), float(m.v_ar_mps[k]),
                                float(m.v_cmd_mps[k]), float(x_r[k]), float(x_r[k]), float(m.v_xr_mps[k]),
                                float(force[k]), float(force[k]), float(m.v_ac_mps[k]), float(m.v_ac_mps[k]),

@@ -36,6 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="iiwa state period: stock 36 ms, fast 4 ms")
     parser.add_argument("--method", choices=("euler", "tustin"), default="euler", help="controller discretisation")
     parser.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO / mlockall")
+    parser.add_argument("--stall-retries", type=int, default=1, metavar="N",
+                        help="run a trial again (at most N times) when the platform stalled its loop for at least "
+                             "--stall-threshold-ms; every attempt is recorded and reported (default 1)")
+    parser.add_argument("--stall-threshold-ms", type=float, default=10.0,
+                        help="platform stall that makes a trial's result unrepresentative (default 10 ms)")
     emu = parser.add_argument_group("emulated bench (the default)")
     emu.add_argument("--bench", default=DEFAULT_BENCH, help="Zenoh bench name")
     emu.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT, help="Zenoh base port")
@@ -232,8 +237,15 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
             runtime.connect(timeout_s=10.0)
             runtime.move_to_start()
             for i, spec in enumerate(trials):
-                outcome = runtime.run_trial(spec)
-                outcomes.append(outcome)
+                for attempt in range(args.stall_retries + 1):
+                    may_retry = attempt < args.stall_retries
+                    outcome = runtime.run_trial(spec, args.stall_threshold_ms if may_retry else None)
+                    outcomes.append(outcome)
+                    if "superseded" not in outcome.extra:
+                        break
+                    console.print(f"[yellow]trial {spec.name}: {outcome.extra['superseded']}[/yellow]")
+                    runtime.hold(suite.supervisor.settle_s, f"settle after {spec.name}")
+                    runtime.move_to_start()
                 if not outcome.completed:
                     console.print(f"[red]trial {spec.name} stopped by the supervisor: {outcome.reason}[/red]")
                     if dead():

@@ -37,7 +37,7 @@ def test_round_trip_independent_reader(tmp_path):
         t = t0 + k * 4_000_000
         rec.udp_tx(t + 1000, 30002, pose)
         rec.can_tx(t + 2000, 0x101, bytes([k & 0xFF] * 8))
-        rec.timing(k, t - 10_000, t, 150_000, 1 if k == 7 else 0)
+        rec.timing(k, t - 10_000, t, 150_000, 140_000, 1 if k == 7 else 0)
         rec.cycle(*_cycle_values(k, t))
     rec.event("warning", "force high", force_N=80.5)
     rec.trial_end("A", {"stop_reason": None})
@@ -67,7 +67,7 @@ def test_round_trip_independent_reader(tmp_path):
             elif ch.topic == "/wire/can/tx":
                 can.append(struct.unpack_from("<qIQI", msg.data))
             elif ch.topic == "/control/timing":
-                timing.append(struct.unpack("<qqqqB", msg.data))
+                timing.append(struct.unpack("<qqqqqB", msg.data))
             elif ch.topic == "/trial":
                 trial.append(json.loads(msg.data))
             elif ch.topic == "/events":
@@ -79,7 +79,7 @@ def test_round_trip_independent_reader(tmp_path):
     assert cycles[5][0] == t0 + 5 * 4_000_000                        # log time = the cycle's t_ns
     assert udp[0][1:] == (30002, payload_digest(pose), pose)
     assert can[3][1] == 0x101 and can[3][2] == payload_digest(bytes([3] * 8))
-    assert [t[4] for t in timing].count(1) == 1 and timing[7][4] == 1
+    assert [t[5] for t in timing].count(1) == 1 and timing[7][5] == 1 and timing[7][4] == 140_000
     assert [r["kind"] for r in trial] == ["start", "end"] and trial[0]["spec"] == {"v_peak_mps": 0.15}
     assert events[0]["level"] == 3 and events[0]["name"] == "harness" and "force high" in events[0]["message"]
     assert set(events[0]["timestamp"]) == {"sec", "nsec"}
