@@ -301,8 +301,9 @@ class ControlRuntime:
         return t + PROGRESS_PERIOD_S
 
     # --- safety ----------------------------------------------------------------------------------------
-    def safe_stop(self, stop: Stop) -> None:
-        """Robot holds its last commanded pose; crane to zero, then disabled."""
+    def safe_stop(self, stop: Stop | None = None) -> None:
+        """Robot holds its last commanded pose; crane to zero, then disabled (recorded, like every frame).
+        Also the orderly end of a suite (``stop`` None)."""
         for _ in range(5):
             try:
                 self._record_udp_tx(self.iiwa.hold())

@@ -46,6 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     emu.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT, help="Zenoh base port")
     emu.add_argument("--command-port", type=int, default=COMMAND_PORT, help="iiwa command UDP port")
     emu.add_argument("--state-port", type=int, default=STATE_PORT, help="PC state UDP port")
+    emu.add_argument("--can-channel", default=None, metavar="SPEC",
+                     help="CAN channel of the emulated crane (default udp_multicast 239.74.163.2:43120)")
     emu.add_argument("--emulator-arg", action="append", default=[], metavar="NAME=ARG",
                      help="extra argument for one emulator, e.g. iiwa=--loss-pct=5 (repeatable)")
     hw = parser.add_argument_group("real hardware (starts no emulator)")
@@ -75,7 +77,10 @@ def _target(args) -> Target:
 
     hardware = any([args.robot_ip, args.pc_ip, args.crane_channel, args.bench_file])
     if not hardware:
-        return Target(True, "127.0.0.1", args.command_port, "127.0.0.1", args.state_port, DEFAULT_CHANNEL_SPEC)
+        return Target(True, "127.0.0.1", args.command_port, "127.0.0.1", args.state_port,
+                      args.can_channel or DEFAULT_CHANNEL_SPEC)
+    if args.can_channel:
+        raise ValueError("--can-channel selects the emulated crane's bus; for real hardware use --crane-channel")
     rated = None
     robot_ip, robot_port, pc_ip, pc_port, channel = args.robot_ip, args.command_port, args.pc_ip, args.state_port, args.crane_channel
     if args.bench_file:
@@ -188,7 +193,7 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
         raise KeyboardInterrupt
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    recorder = None
+    recorder = runtime = iiwa = crane = None
     outcomes = []
     realtime: dict[str, str] = {}
     try:
@@ -258,17 +263,19 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
                 if not back.completed:
                     console.print(f"[red]could not return to the start pose: {back.reason}[/red]")
                     break
-        iiwa.hold()
-        crane.stop_and_disable()
-        iiwa.close()
-        crane.close()
+            runtime.safe_stop()          # the orderly end: robot holds, crane zeroed then disabled
     except KeyboardInterrupt:
         console.print(f"[yellow]interrupted ({signal.Signals(stop_requested['signal'] or signal.SIGINT).name}); "
                       f"stopping safely[/yellow]")
         if recorder is not None:
             recorder.event("warning", "suite interrupted by the operator")
+        if runtime is not None:
+            runtime.safe_stop()
     finally:
         disable_realtime()
+        for client in (iiwa, crane):
+            if client is not None:
+                client.close()
         for s, handler in previous.items():
             signal.signal(s, handler)
         if recorder is not None:

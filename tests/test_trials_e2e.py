@@ -1,0 +1,232 @@
+"""``rcbench trials`` end to end: real emulator processes, real sockets and CAN frames, a real MCAP file.
+
+A short suite (tests/data/short_suite.toml: the shipped suite with one 6 s trial) keeps each run near
+15 s.  Ports of these tests: Zenoh 17500-17590, UDP 34000-34199, CAN multicast 43400-43499.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from rcbench.protocols import crane as crane_proto
+
+SHORT_SUITE = Path(__file__).parent / "data" / "short_suite.toml"
+pytestmark = pytest.mark.slow
+
+
+def _trials_cmd(out: Path, bench: str, base_port: int, udp_base: int, can_port: int, *extra: str,
+                suite: Path = SHORT_SUITE) -> list[str]:
+    return [sys.executable, "-m", "rcbench", "trials", "--suite", str(suite), "--out", str(out),
+            "--bench", bench, "--base-port", str(base_port), "--command-port", str(udp_base + 2),
+            "--state-port", str(udp_base + 8), "--can-channel", f"udp_multicast:239.74.163.2:{can_port}", *extra]
+
+
+def _analyze_json(path: Path) -> tuple[int, dict]:
+    out = subprocess.run([sys.executable, "-m", "rcbench", "analyze", str(path), "--json", "--no-report"],
+                         capture_output=True, text=True, timeout=120)
+    return out.returncode, json.loads(out.stdout)
+
+
+def _suite_with(tmp_path: Path, **supervisor: float) -> Path:
+    text = SHORT_SUITE.read_text()
+    for key, value in supervisor.items():
+        lines = [f"{key} = {value}" if line.startswith(f"{key} =") else line for line in text.splitlines()]
+        text = "\n".join(lines) + "\n"
+    path = tmp_path / "suite.toml"
+    path.write_text(text)
+    return path
+
+
+def _stop_reason(result: dict) -> str:
+    trials = [t for t in result["trials"] if t["name"] == "short"]
+    return trials[0]["stop_reason"] or ""
+
+
+def test_short_suite_passes_records_everything_and_analyze_agrees(tmp_path):
+    out = tmp_path / "run"
+    run = subprocess.run(_trials_cmd(out, "e2e-pass", 17500, 34000, 43400), capture_output=True, text=True,
+                         timeout=180)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    for name in ("trials.mcap", "report.md", "junit.xml", "trial_short.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert "starting emulators" in run.stderr
+
+    # the recording, read with the plain mcap reader (not rcbench's)
+    with open(out / "trials.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = {c.topic: c for c in summary.channels.values()}
+        for topic in ("/control/cycle", "/control/timing", "/wire/udp/tx", "/wire/udp/rx", "/wire/can/tx",
+                      "/wire/can/rx", "/trial", "/events", "/emulator/iiwa/wire_rx", "/emulator/crane/wire_rx",
+                      "/plant/contact_force", "/plant/truth"):
+            assert topic in topics, topic
+        schemas = summary.schemas
+        assert schemas[topics["/control/cycle"].schema_id].encoding == "ros1msg"
+        assert schemas[topics["/events"].schema_id].name == "foxglove.Log"
+        assert {a.name for a in reader.iter_attachments()} >= {"suite.toml", "crane.dbc"}
+        assert {"host", "versions", "git", "suite"} <= {m.name for m in reader.iter_metadata()}
+        udp_tx, can_tx, trial_records = [], [], []
+        for _schema, channel, message in reader.iter_messages(topics=["/wire/udp/tx", "/wire/can/tx", "/trial"]):
+            if channel.topic == "/wire/udp/tx":
+                (n,) = struct.unpack_from("<I", message.data, 20)
+                udp_tx.append(message.data[24:24 + n])
+            elif channel.topic == "/wire/can/tx":
+                (n,) = struct.unpack_from("<I", message.data, 20)
+                can_tx.append(message.data[24:24 + n])
+            else:
+                trial_records.append(json.loads(message.data))
+    # raw wire traffic as sent: 48-byte poses (6 float64 LE), CAN commands with a valid CRC
+    assert udp_tx and all(len(p) == 48 for p in udp_tx)
+    x_mm = [struct.unpack("<6d", p)[0] for p in udp_tx]
+    assert max(x_mm) - min(x_mm) > 50.0                      # the robot moved tens of mm
+    assert all(crane_proto.crc8(d[:7]) == d[7] for d in can_tx)
+    assert [r["kind"] for r in trial_records] == ["start", "end"]
+    assert crane_proto.decode_command(can_tx[-1]).enable is False    # the crane disabled at the end
+
+    # rcbench analyze: the same verdicts from the file alone
+    code, result = _analyze_json(out / "trials.mcap")
+    assert code == 0 and result["passed"] is True
+    junit = (out / "junit.xml").read_text()
+    assert 'failures="0"' in junit and 'name="short"' in junit
+    report = (out / "report.md").read_text()
+    for criterion in result["trials"][0]["criteria"]:
+        assert f"| {criterion['name']} |" in report
+
+    # a file cut off mid-way still yields what it holds, with a warning
+    data = (out / "trials.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    code, truncated = _analyze_json(cut)
+    assert code == 1 and truncated["truncated"] is True and truncated["warnings"]
+    assert truncated["trials"][0]["criteria"], "the first half of the trial is still judged"
+
+
+def test_force_limit_stops_the_trial_safely(tmp_path):
+    out = tmp_path / "run"
+    run = subprocess.run(_trials_cmd(out, "e2e-force", 17510, 34010, 43410,
+                                     suite=_suite_with(tmp_path, max_force_N=8.0)),
+                         capture_output=True, text=True, timeout=180)
+    assert run.returncode == 1
+    code, result = _analyze_json(out / "trials.mcap")
+    reason = _stop_reason(result)
+    assert code == 1 and "limit 8 N" in reason and "|F| =" in reason
+    with open(out / "trials.mcap", "rb") as f:
+        frames = [m.data for _s, _c, m in make_reader(f).iter_messages(topics=["/wire/can/tx"])]
+    last = [crane_proto.decode_command(d[24:32]) for d in frames[-3:]]
+    assert all(c.refs == (0, 0, 0) for c in last) and last[-1].enable is False   # crane zeroed, then disabled
+
+
+def test_emulator_killed_mid_trial_ends_it_safely_with_the_reason(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_trials_cmd(out, "e2e-kill", 17520, 34020, 43420), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for_trial_start(out / "trials.mcap", timeout_s=60)
+        time.sleep(1.0)
+        subprocess.run(["pkill", "-KILL", "-f", "rcbench.emulators.plant --bench e2e-kill"], check=True)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 1, stderr[-2000:]
+    code, result = _analyze_json(out / "trials.mcap")
+    assert "plant" in _stop_reason(result) and "liveliness" in _stop_reason(result)
+
+
+def test_controller_hang_trips_the_crane_watchdog_and_the_verdict_says_so(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_trials_cmd(out, "e2e-wd", 17530, 34030, 43430), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for_trial_start(out / "trials.mcap", timeout_s=60)
+        time.sleep(1.0)
+        os.kill(proc.pid, signal.SIGSTOP)          # the controller hangs for 150 ms (5 watchdog windows)
+        time.sleep(0.15)
+        os.kill(proc.pid, signal.SIGCONT)
+        proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    code, result = _analyze_json(out / "trials.mcap")
+    trial = [t for t in result["trials"] if t["name"] == "short"][0]
+    assert "WATCHDOG" in (trial["stop_reason"] or "")
+    watchdog = [c for c in trial["criteria"] if c["name"] == "watchdog_trips"][0]
+    assert watchdog["passed"] is False and watchdog["measured"] >= 1
+
+
+def test_real_hardware_path_needs_confirmation_and_prints_the_plan(tmp_path):
+    run = subprocess.run([sys.executable, "-m", "rcbench", "trials", "--suite", str(SHORT_SUITE),
+                          "--robot-ip", "127.0.0.2", "--pc-ip", "127.0.0.3",
+                          "--crane-channel", "udp_multicast:239.74.163.2:43440", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2
+    assert "refusing to command real hardware without --confirm-hardware" in run.stderr
+    assert "robot 127.0.0.2:30002" in run.stderr and "travel window" in run.stderr
+    assert not (tmp_path / "trials.mcap").exists()
+
+
+def test_hardware_path_against_emulators_on_other_loopback_addresses(tmp_path):
+    """The same code path with real addresses: no emulator is started by the harness, state only from
+    the robot's address, CAN on the given channel — here the emulators stand on 127.0.0.2/.3."""
+    can = "udp_multicast:239.74.163.2:43450"
+    emulators = subprocess.Popen(
+        [sys.executable, "-m", "rcbench", "emulate", "all", "--bench", "e2e-hw", "--base-port", "17540",
+         "--channel", can, "--iiwa-args",
+         "--bind 127.0.0.2 --command-port 34102 --pc-address 127.0.0.3 --state-port 34108"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = tmp_path / "run"
+    try:
+        _wait_for_line(emulators, "iiwa: alive", timeout_s=60)
+        run = subprocess.run([sys.executable, "-m", "rcbench", "trials", "--suite", str(SHORT_SUITE),
+                              "--robot-ip", "127.0.0.2", "--pc-ip", "127.0.0.3", "--command-port", "34102",
+                              "--state-port", "34108", "--crane-channel", can, "--confirm-hardware",
+                              "--out", str(out)], capture_output=True, text=True, timeout=180)
+    finally:
+        emulators.send_signal(signal.SIGINT)
+        emulators.communicate(timeout=30)
+    assert "starting emulators" not in run.stderr and "Real hardware" in run.stderr
+    _code, result = _analyze_json(out / "trials.mcap")
+    trial = [t for t in result["trials"] if t["name"] == "short"][0]
+    assert trial["complete"] and trial["stop_reason"] is None, run.stderr[-3000:]
+    with open(out / "trials.mcap", "rb") as f:
+        reader = make_reader(f)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        rx = sum(1 for _ in reader.iter_messages(topics=["/wire/udp/rx"]))
+    assert meta["target"]["emulated"] == "False" and meta["target"]["robot"] == "127.0.0.2:34102"
+    assert rx > 100                                   # state datagrams from 127.0.0.2 were accepted
+
+
+def _wait_for_trial_start(path: Path, timeout_s: float) -> None:
+    from rcbench.harness.analysis import load_recording     # reads a file that is still being written
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists():
+            try:
+                if any(r.get("kind") == "start" for r in load_recording(path).trial_records()):
+                    return
+            except Exception:       # noqa: BLE001 - not even a header yet: try again
+                pass
+        time.sleep(0.2)
+    raise TimeoutError(f"no trial started in {path} within {timeout_s} s")
+
+
+def _wait_for_line(proc: subprocess.Popen, text: str, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    seen = []
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        seen.append(line)
+        if text in line:
+            return
+        if proc.poll() is not None:
+            break
+    raise TimeoutError(f"{text!r} not seen; output:\n{''.join(seen)[-2000:]}")
