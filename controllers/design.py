@@ -11,13 +11,12 @@ c4 = K_r.  The paper's numbers (critical K_r = 85.49) follow the printed form, s
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from rcbench.controllers.admittance import AdmittanceParams
-from rcbench.controllers.discretization import check_positive, LinearBlock, discretize, transfer_function_to_state_space
+from rcbench.controllers.discretization import check_positive
 
 FORMS = ("printed", "derived")
 IMAG_TOL = 1e-6   # roots with |Im| below this (relative to their magnitude) count as real

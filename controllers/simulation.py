@@ -9,14 +9,14 @@ exactly what Simulink's ode1 does with the same blocks.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from typing import Protocol
 
 import numpy as np
 
 from rcbench.controllers.admittance import AdmittanceParams, CraneAdmittance, RobotAdmittance
 from rcbench.controllers.baseline import VelocityControlBaseline
-from rcbench.controllers.discretization import LinearBlock, check_positive, check_nonnegative
+from rcbench.controllers.discretization import LinearBlock, check_positive
 from rcbench.controllers.trajectory import Trapezoid
 
 

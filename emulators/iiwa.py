@@ -53,7 +53,7 @@ from rcbench.emulators.faults import FaultSettings, ForceFaults, WireFaults, add
 from rcbench.protocols.timestamps import enable_kernel_timestamps, recvfrom_stamped
 from rcbench.protocols.backplane import (CONTACT_FORCE, EE_POSITION, WIRE_EVENT, BackplaneConfig,
                                          DEFAULT_BASE_PORT, DEFAULT_BENCH, payload_digest)
-from rcbench.protocols.iiwa import (COMMAND_PORT, COMMAND_SIZE, DIRECTSERVO_MIN_TRAJECTORY_S, FAST_STATE_PERIOD_S,
+from rcbench.protocols.iiwa import (COMMAND_PORT, DIRECTSERVO_MIN_TRAJECTORY_S, FAST_STATE_PERIOD_S,
                                     HOME_POSE, IIWA_TRUTH, NO_COMMAND_TIMEOUT_S, SMARTSERVO_MIN_TRAJECTORY_S,
                                     STATE_PORT, STOCK_STATE_PERIOD_S, CommandVerdict, IiwaDecodeError, IiwaState,
                                     decode_command, encode_state, scheme_force_from_wrench,

@@ -6,7 +6,7 @@ Every cycle (absolute-deadline schedule, default 4 ms):
   2. update the measurements: x_r from the forward kinematics of the measured joints, F from the
      reported wrench (scheme sign), v_xr by differencing, x_c / v_c from the PLC's position feedback;
   3. the phase computes the robot velocity command and the crane velocity command (a trial: the two
-     admittances; a move: a trapezoid and a crane position hold);
+     admittances; a move between trials: a trapezoid for the robot, the crane at zero);
   4. limits, then the safety supervisor — before anything is sent;
   5. send the absolute pose (the increment integrated onto the start pose) and, every crane command
      period, the CAN command; record the cycle and its timing.
@@ -28,7 +28,7 @@ from rcbench.controllers.trajectory import Trapezoid
 from rcbench.harness.recording_schema import OVERRUN_COMPUTE, OVERRUN_LATE_WAKE, OVERRUN_PREEMPTED
 from rcbench.harness.scheduler import PeriodicScheduler, Wake
 from rcbench.harness.suite import Suite, TrialSpec
-from rcbench.harness.supervisor import CycleInputs, Stop, StopCode, Supervisor
+from rcbench.harness.supervisor import CycleInputs, Stop, Supervisor
 
 PROGRESS_PERIOD_S = 0.25
 PROGRESS_MARGIN_NS = 300_000     # slack kept free beyond the spin and the slowest refresh seen
@@ -162,7 +162,6 @@ class ControlRuntime:
         self.cycle = 0
         self.x_cmd_m = math.nan
         self.v_ac_sent = 0.0
-        self.crane_enabled = True
         self._progress_cost_ns = 2_000_000    # until measured, assume a refresh costs 2 ms
 
     # --- connection ---------------------------------------------------------------------------------
@@ -196,7 +195,7 @@ class ControlRuntime:
         self._reset_trial_measurements()
         self.rec.trial_start(spec.name, spec.to_dict() | {"x_start_m": self.x_cmd_m, "period_s": self.period_s,
                                                          "method": self.method})
-        outcome = self.run_phase(TrialPhase(self.suite, spec, self.method), trial=True)
+        outcome = self.run_phase(TrialPhase(self.suite, spec, self.method))
         stall_ms = outcome.extra["platform_stall_ms"]
         if retry_on_stall_ms is not None and stall_ms >= retry_on_stall_ms:
             outcome.extra["superseded"] = (f"platform stall of {stall_ms:.1f} ms (>= {retry_on_stall_ms:g} ms): "
@@ -216,7 +215,7 @@ class ControlRuntime:
     def hold(self, duration_s: float, name: str = "hold") -> TrialOutcome:
         return self.run_phase(HoldPhase(name, duration_s))
 
-    def run_phase(self, phase: Phase, trial: bool = False) -> TrialOutcome:
+    def run_phase(self, phase: Phase) -> TrialOutcome:
         dt = self.period_s
         supervisor = Supervisor(self.suite.supervisor, dt)
         scheduler = PeriodicScheduler(dt, self.spin_s)
@@ -312,7 +311,6 @@ class ControlRuntime:
             self._send_crane(0.0, enable=True)
             time.sleep(self.suite.crane_command_period_s)
         self._send_crane(0.0, enable=False)
-        self.crane_enabled = False
         self.v_ac_sent = 0.0
 
     def reenable_crane(self) -> None:
@@ -320,7 +318,6 @@ class ControlRuntime:
         self._send_crane(0.0, enable=False)
         time.sleep(self.suite.crane_command_period_s)
         self._send_crane(0.0, enable=True)
-        self.crane_enabled = True
 
     # --- I/O -------------------------------------------------------------------------------------------
     def _reset_trial_measurements(self) -> None:

@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
-import sys
 import time
 from dataclasses import dataclass
 from datetime import datetime

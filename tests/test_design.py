@@ -1,7 +1,6 @@
 """The design maths against the paper's three numerical examples (SPEC 2) and their stability verdicts."""
 
 import json
-import math
 import subprocess
 import sys
 
