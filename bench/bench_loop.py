@@ -7,12 +7,16 @@ permitted) against a naive ``time.sleep(period)`` loop, both measured in this ru
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from rcbench.harness.scheduler import GcPause, PeriodicScheduler, disable_realtime, enable_realtime
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _benchfig import BenchResult, Figure, emit, log  # noqa: E402
 
 
 def naive(period_s: float, seconds: float) -> np.ndarray:
@@ -46,22 +50,35 @@ def stats(errors_ns: np.ndarray) -> dict[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="per configuration")
-    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout")
     args = parser.parse_args()
     results = {}
     for period in (0.004, 0.001):
-        results[f"naive_sleep_{period * 1e3:g}ms"] = stats(naive(period, args.seconds))
+        ms = f"{period * 1e3:g}ms"
+        log(f"[loop] naive time.sleep loop at {ms} for {args.seconds:g} s")
+        results[f"naive_sleep_{ms}"] = stats(naive(period, args.seconds))
+        log(f"[loop] PeriodicScheduler at {ms} for {args.seconds:g} s")
         rt = enable_realtime()
         with GcPause():
             errors, late = scheduled(period, args.seconds)
         disable_realtime()
-        results[f"scheduler_{period * 1e3:g}ms"] = stats(errors) | {"late_wakeups": late, "realtime": rt["scheduler"]}
-    if args.json:
-        print(json.dumps(results, indent=2))
-        return
-    for name, r in results.items():
-        extra = f"  late wake-ups (deadlines skipped) {r['late_wakeups']}  ({r['realtime']})" if "late_wakeups" in r else ""
-        print(f"{name:<22} wake error p50 {r['p50_us']:7.1f} us  p99 {r['p99_us']:7.1f} us  max {r['max_us']:8.1f} us{extra}")
+        results[f"scheduler_{ms}"] = stats(errors) | {"late_wakeups": late, "realtime": rt["scheduler"]}
+    command = f".venv/bin/python bench/bench_loop.py --seconds {args.seconds:g}"
+    result = BenchResult("loop", command, details=results)
+    for ms in ("4ms", "1ms"):
+        sched, base = results[f"scheduler_{ms}"], results[f"naive_sleep_{ms}"]
+        label = "naive time.sleep(period) loop"
+        note = f"{sched['realtime']}; {sched['late_wakeups']} late wake-up(s) (deadlines skipped)"
+        result.add(
+            Figure(f"loop.scheduler_{ms}.p50", f"loop wake error p50 @ {ms[:-2]} ms (PeriodicScheduler)",
+                   sched["p50_us"], "µs", baseline=base["p50_us"], baseline_label=label),
+            Figure(f"loop.scheduler_{ms}.p99", f"loop wake error p99 @ {ms[:-2]} ms (PeriodicScheduler)",
+                   sched["p99_us"], "µs", 50.0, target_source="spec 8", baseline=base["p99_us"],
+                   baseline_label=label, note=note),
+            Figure(f"loop.scheduler_{ms}.max", f"loop wake error max @ {ms[:-2]} ms (PeriodicScheduler)",
+                   sched["max_us"], "µs", baseline=base["max_us"], baseline_label=label),
+        )
+    emit(result, args.json)
 
 
 if __name__ == "__main__":

@@ -4,13 +4,18 @@ writes the MCAP in the control thread itself (mcap.Writer.add_message, zstd chun
 Per cycle, as the trial runtime does at the fast state profile: one UDP command sent, one state
 datagram received, a CAN frame every 10 ms, the timing record and the cycle record.
 
-    .venv/bin/python bench/bench_recorder.py [--cycles 5000] [--period-ms 1]
+    .venv/bin/python bench/bench_recorder.py [--cycles 5000] [--period-ms 1] [--json]
+
+The figure is the sleep-then-spin loop's (how the control loop runs); the plain-sleep numbers are
+given for context (a core left idle between cycles pays cold caches on every call).  For the cost
+measured inside a real suite run, see bench/bench_suite.py.
 """
 
 from __future__ import annotations
 
 import argparse
 import struct
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -20,6 +25,9 @@ import numpy as np
 from rcbench.harness import recording_schema as rs
 from rcbench.harness.recorder import Recorder
 from rcbench.protocols.backplane import payload_digest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _benchfig import BenchResult, Figure, emit, log  # noqa: E402
 
 POSE = struct.pack("<6d", 575.87, 0.05, 397.56, 3.14159, 0.0, 3.14159)
 STATE = bytes(216)
@@ -89,7 +97,7 @@ def run_recorder(path: Path, cycles: int, period_s: float, spin: bool = True) ->
             cost[k] = time.perf_counter_ns() - t0
     finally:
         stats = rec.close()
-    print(f"  recorder: sent {stats.frames_sent}, dropped {stats.frames_dropped}, written {stats.messages_written}")
+    log(f"  recorder: sent {stats.frames_sent}, dropped {stats.frames_dropped}, written {stats.messages_written}")
     return cost
 
 
@@ -137,10 +145,16 @@ def _fmt(name: str, cost_ns: np.ndarray) -> str:
             f"max {us.max():9.1f} µs")
 
 
+def _stats(cost_ns: np.ndarray) -> dict[str, float]:
+    us = cost_ns / 1e3
+    return {"median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)), "max_us": float(us.max())}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=5000)
     ap.add_argument("--period-ms", type=float, default=1.0)
+    ap.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         p = args.period_ms / 1e3
@@ -148,15 +162,29 @@ def main() -> None:
         base = run_baseline(Path(d) / "base.mcap", args.cycles, p, spin=True)
         rec_sleep = run_recorder(Path(d) / "rec2.mcap", args.cycles, p, spin=False)
         base_sleep = run_baseline(Path(d) / "base2.mcap", args.cycles, p, spin=False)
-        print(f"control-thread cost per cycle ({args.cycles} cycles, 4-5 messages each, period {args.period_ms} ms):")
-        print("sleep-then-spin loop (as the control loop runs):")
-        print(_fmt("  recorder (writer process)", rec))
-        print(_fmt("  baseline (mcap in-thread)", base))
-        print("plain time.sleep loop (core idles between cycles):")
-        print(_fmt("  recorder (writer process)", rec_sleep))
-        print(_fmt("  baseline (mcap in-thread)", base_sleep))
-        print(f"ratio of medians: {np.median(base) / np.median(rec):.1f}x; SPEC 8 target: median <= 10 µs -> "
-              f"{'met' if np.median(rec) <= 10_000 else 'NOT met'}")
+    log(f"control-thread cost per cycle ({args.cycles} cycles, 4-5 messages each, period {args.period_ms} ms):")
+    log("sleep-then-spin loop (as the control loop runs):")
+    log(_fmt("  recorder (writer process)", rec))
+    log(_fmt("  baseline (mcap in-thread)", base))
+    log("plain time.sleep loop (core idles between cycles):")
+    log(_fmt("  recorder (writer process)", rec_sleep))
+    log(_fmt("  baseline (mcap in-thread)", base_sleep))
+    details = {"spin": {"recorder": _stats(rec), "baseline": _stats(base)},
+               "sleep": {"recorder": _stats(rec_sleep), "baseline": _stats(base_sleep)},
+               "cycles": args.cycles, "period_ms": args.period_ms}
+    out = BenchResult("recorder", f".venv/bin/python bench/bench_recorder.py --cycles {args.cycles} "
+                                  f"--period-ms {args.period_ms:g}", details=details)
+    label = "mcap.Writer in the control thread"
+    for loop, r, b in (("spin", rec, base), ("sleep", rec_sleep, base_sleep)):
+        what = "sleep-then-spin loop" if loop == "spin" else "plain sleep loop, context"
+        out.add(Figure(f"recorder.{loop}.median_us", f"recorder cost per cycle, median ({what})",
+                       float(np.median(r) / 1e3), "µs", 10.0 if loop == "spin" else None,
+                       target_source="spec 8" if loop == "spin" else "", baseline=float(np.median(b) / 1e3),
+                       baseline_label=label, note=f"{args.cycles} cycles at {args.period_ms:g} ms, 4-5 messages each"),
+                Figure(f"recorder.{loop}.p99_us", f"recorder cost per cycle, p99 ({what})",
+                       float(np.percentile(r, 99) / 1e3), "µs", baseline=float(np.percentile(b, 99) / 1e3),
+                       baseline_label=label))
+    emit(out, args.json)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,26 @@ STATUS_PERIOD_S = 0.2
 TRUTH_PERIOD_S = 0.004
 
 
+#: Rejection messages quote the offending value; a hostile payload must not make a megabyte log line.
+MAX_MESSAGE_CHARS = 300
+
+
+def clip(text: str, limit: int = MAX_MESSAGE_CHARS) -> str:
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text)} chars)"
+
+
+def decode_json_object(payload: bytes, what: str) -> dict[str, Any]:
+    """The JSON object in ``payload`` (a fault update, an operator command); ``ValueError`` for
+    anything else: not UTF-8, not JSON, nested too deeply for the parser, not an object."""
+    try:
+        value = json.loads(payload)
+    except RecursionError:
+        raise ValueError(f"{what}: JSON nested too deeply") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{what} must be a JSON object, got {type(value).__name__}")
+    return value
+
+
 class Emulator(ABC):
     #: the emulator's name: its backplane role, key prefix and liveliness token name
     name: str = "emulator"
@@ -165,12 +185,9 @@ class Emulator(ABC):
             if sample is None:
                 return
             try:
-                changes = json.loads(bytes(sample.payload.to_bytes()))
-                if not isinstance(changes, dict):
-                    raise ValueError("fault update must be a JSON object")
-                new = self.faults.updated(changes)
+                new = self.faults.updated(decode_json_object(bytes(sample.payload.to_bytes()), "fault update"))
             except (ValueError, TypeError) as exc:
-                self.event("warning", f"rejected fault update: {exc}")
+                self.event("warning", f"rejected fault update: {clip(str(exc))}")
                 continue
             old, self.faults = self.faults, new
             self.event("info", "faults changed", faults=new.active)

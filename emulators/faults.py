@@ -25,6 +25,14 @@ from typing import Any, Generic, Iterator, TypeVar
 T = TypeVar("T")
 
 
+def _finite(value: int | float) -> bool:
+    """``math.isfinite`` that says False (instead of raising OverflowError) for an int beyond float range."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 @dataclass(frozen=True)
 class FaultSettings:
     loss_pct: float = 0.0
@@ -45,7 +53,7 @@ class FaultSettings:
                 if not isinstance(value, bool):
                     raise ValueError(f"fault {f.name}: expected true/false, got {value!r}")
                 continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value):
                 raise ValueError(f"fault {f.name}: expected a finite number, got {value!r}")
             if value < 0 and f.name != "force_bias_N":
                 raise ValueError(f"fault {f.name}: must be >= 0, got {value}")

@@ -336,6 +336,7 @@ class IiwaEmulator(Emulator):
         self.tx_states = 0
         self.socket_errors = 0
         self.ik_failures = 0
+        self.bad_force_samples = 0       # contact force samples rejected (length, non-finite)
 
     # --- lifecycle ------------------------------------------------------------------------------
     def setup(self) -> None:
@@ -474,13 +475,14 @@ class IiwaEmulator(Emulator):
         if sample is None:
             return
         try:
-            _, fx, fy, fz = CONTACT_FORCE.unpack(bytes(sample.payload.to_bytes()))
+            _, fx, fy, fz = CONTACT_FORCE.unpack(bytes(sample.payload.to_bytes()))   # length, finiteness
         except ValueError as exc:
-            self.event("warning", f"ignored contact force sample: {exc}")
+            # counted; only the first few logged (a broken publisher would otherwise log at 1 kHz)
+            self.bad_force_samples += 1
+            if self.bad_force_samples <= _REJECTION_EVENTS_PER_VERDICT:
+                self.event("warning", f"ignored contact force sample: {exc}", count=self.bad_force_samples)
             return
-        force = np.array([fx, fy, fz])
-        if np.all(np.isfinite(force)):
-            self.contact_force_N = force
+        self.contact_force_N = np.array([fx, fy, fz])
 
     def _update_joints(self) -> None:
         try:
@@ -547,6 +549,7 @@ class IiwaEmulator(Emulator):
             "force_spikes": self.force_faults.spikes,
             "socket_errors": self.socket_errors,
             "ik_failures": self.ik_failures,
+            "bad_force_samples": self.bad_force_samples,
             "watchdog_remaining_s": None if remaining is None else round(remaining, 3),
             "position_m": [round(float(v), 6) for v in self.servo.position_m],
             "target_m": [round(float(v), 6) for v in self.servo.target_position_m],

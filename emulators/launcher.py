@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import importlib.util
+import math
 import shlex
 import signal
 import subprocess
@@ -30,6 +31,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from rcbench.emulators.faults import add_fault_arguments, faults_from_args
+from rcbench.protocols.canbus import parse_channel_spec
 from rcbench.protocols.backplane import (
     DEFAULT_BASE_PORT, DEFAULT_BENCH, EMULATOR_NAMES, BackplaneConfig, open_session,
 )
@@ -266,6 +268,10 @@ def extra_args_from_cli(args: argparse.Namespace, names: list[str]) -> dict[str,
 
 
 def run(args: argparse.Namespace) -> int:
+    if not (math.isfinite(args.timeout_s) and args.timeout_s > 0):
+        raise ValueError(f"--timeout-s: a finite number > 0 s, got {args.timeout_s}")
+    if args.channel is not None:
+        parse_channel_spec(args.channel)      # one clear error here rather than the crane's, after its start
     names = list(EMULATOR_NAMES) if "all" in args.emulators else list(dict.fromkeys(args.emulators))
     backplane = BackplaneConfig(bench=args.bench, base_port=args.base_port, router=args.router)
     emulators = EmulatorSet(backplane, names, extra_args_from_cli(args, names), log_dir=args.log_dir)

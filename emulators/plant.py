@@ -29,7 +29,6 @@ it pushes +x) and the payload truth (``Keys.plant_truth``, :data:`PLANT_TRUTH`).
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import sys
@@ -39,7 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from rcbench.controllers.plant import CONTACT_MODES, DynamicPendulum, PendulumParams
-from rcbench.emulators.base import Emulator
+from rcbench.emulators.base import Emulator, clip, decode_json_object
 from rcbench.emulators.faults import FaultSettings, add_fault_arguments, faults_from_args
 from rcbench.protocols.backplane import (
     CONTACT_FORCE, DEFAULT_BASE_PORT, DEFAULT_BENCH, EE_POSITION, PLANT_TRUTH, TROLLEY_POSITION,
@@ -254,13 +253,12 @@ class PlantEmulator(Emulator):
             if sample is None:
                 return
             try:
-                command = json.loads(bytes(sample.payload.to_bytes()))
-                if not isinstance(command, dict) or set(command) - {"align"} or not isinstance(
-                        command.get("align", False), bool):
+                command = decode_json_object(bytes(sample.payload.to_bytes()), "control command")
+                if set(command) - {"align"} or not isinstance(command.get("align", False), bool):
                     raise ValueError('expected {"align": true}')
             except ValueError as exc:
                 self.rejected_controls += 1
-                self.event("warning", f"rejected control command: {exc}")
+                self.event("warning", f"rejected control command: {clip(str(exc))}")
                 continue
             if command.get("align"):
                 self._align_requested = True

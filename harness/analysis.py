@@ -213,7 +213,7 @@ def load_recording(path: str | Path, topics: tuple[str, ...] | None = ANALYSIS_T
 
     p = Path(path)
     if not p.is_file():
-        raise FileNotFoundError(f"recording not found: {p}")
+        raise FileNotFoundError(f"recording {'is not a file' if p.exists() else 'not found'}: {p}")
     warnings: list[str] = []
     channels = _Channels()
     out = _Collector(channels, None if topics is None else set(topics))

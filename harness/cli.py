@@ -51,8 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (ValueError, FileNotFoundError) as exc:
-        # Configuration and argument errors: one clear line, no traceback.
+    except (ValueError, OSError) as exc:
+        # Configuration and argument errors (a bad value, a missing file, an output path that is a
+        # file, a port in use): one clear line, no traceback.
         print(f"rcbench {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -46,7 +46,7 @@ CONTROL_CYCLE = SampleLayout("control_cycle", (
     ("v_cmd_mps", "d"), ("x_cmd_m", "d"), ("x_r_m", "d"), ("v_xr_mps", "d"), ("force_N", "d"),
     ("force_filtered_N", "d"), ("v_ac_mps", "d"), ("v_ac_sent_mps", "d"), ("x_c_m", "d"), ("v_c_mps", "d"),
     ("state_age_s", "d"), ("crane_state", "B"), ("crane_faults", "B"), ("supervisor", "B"),
-))
+), finite=False)   # NaN = not known yet (no state / crane feedback received)
 #: Loop timing of one cycle: ``scheduled_ns`` the deadline, ``wake_ns`` the actual wake-up,
 #: ``compute_ns`` wake -> work done (wall), ``cpu_ns`` the control thread's CPU time in that interval (a
 #: large ``compute_ns`` with a small ``cpu_ns`` is a stall from outside), ``overrun``: bit flags, :data:`OVERRUN_COMPUTE` (the cycle's own work

@@ -101,10 +101,10 @@ def run(args: argparse.Namespace) -> int:
 
     console = Console(width=None if Console().is_terminal else 140)
     out = args.out or Path("runs") / f"simulate-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    runs = run_all(args.dt, args.method)
+    runs = run_all(args.dt, args.method)       # validates dt before anything is written
     t_sim = time.perf_counter() - t0
+    out.mkdir(parents=True, exist_ok=True)
     figures = write_figures(runs, out)
     mcap_path = write_mcap(runs, out / "simulate.mcap", {
         "dt_s": str(args.dt), "method": args.method, "paper_simulation": repr(PAPER_SIMULATION),

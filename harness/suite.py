@@ -22,6 +22,7 @@ from typing import Any
 from rcbench.controllers.admittance import AdmittanceParams
 from rcbench.controllers.simulation import SchemeParams
 from rcbench.controllers.trajectory import Trapezoid
+from rcbench.protocols.canbus import parse_channel_spec
 
 SHIPPED_SUITE = "paper_experiment.toml"
 
@@ -149,6 +150,31 @@ class Suite:
 
 # --- validation helpers ------------------------------------------------------------------------------
 
+def _finite(value: int | float) -> bool:
+    """``math.isfinite`` that says False for an integer beyond the float range (TOML ints are unbounded)."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
+def _loads(text: str, origin: str) -> dict:
+    """``tomllib.loads`` with every failure a SuiteError naming the file."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SuiteError(f"{origin}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise SuiteError(f"{origin}: not valid TOML: nested too deeply") from None
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise SuiteError(f"{path}: not UTF-8 text: {exc}") from None
+
+
 def _table(data: Any, path: str) -> dict:
     if not isinstance(data, dict):
         raise SuiteError(f"{path}: expected a table, got {data!r}")
@@ -171,7 +197,7 @@ def _number(data: dict, key: str, path: str, *, default: Any = ..., positive: bo
         return default
     value = data[key]
     cond = " > 0" if positive else " >= 0" if nonnegative else ""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value) \
             or (positive and value <= 0) or (nonnegative and value < 0):
         raise SuiteError(f"{full}: expected a number{cond}, got {value!r}")
     return float(value)
@@ -243,10 +269,7 @@ def _trial(data: Any, path: str, defaults: dict[str, Limit]) -> TrialSpec:
 
 def parse_suite(text: str, origin: str = "<suite>") -> Suite:
     """Parse and validate a suite TOML document."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SuiteError(f"{origin}: not valid TOML: {exc}") from None
+    data = _loads(text, origin)
     top = {"name", "description", "period_s", "crane_command_period_s", "start_x_m", "robot", "crane",
            "environment", "design", "supervisor", "analysis", "criteria", "trial"}
     _no_unknown(data, top, "")
@@ -330,8 +353,8 @@ def load_suite(path: str | Path | None = None) -> Suite:
         return parse_suite(text, SHIPPED_SUITE)
     p = Path(path)
     if not p.is_file():
-        raise FileNotFoundError(f"suite file not found: {p}")
-    return parse_suite(p.read_text(encoding="utf-8"), str(p))
+        raise FileNotFoundError(f"suite file {'is not a file' if p.exists() else 'not found'}: {p}")
+    return parse_suite(_read_text(p), str(p))
 
 
 # --- real-hardware bench file ------------------------------------------------------------------------
@@ -351,11 +374,8 @@ class BenchConfig:
 def load_bench(path: str | Path) -> BenchConfig:
     p = Path(path)
     if not p.is_file():
-        raise FileNotFoundError(f"bench file not found: {p}")
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise SuiteError(f"{p}: not valid TOML: {exc}") from None
+        raise FileNotFoundError(f"bench file {'is not a file' if p.exists() else 'not found'}: {p}")
+    data = _loads(_read_text(p), str(p))
     _no_unknown(data, {"robot", "pc", "crane"}, "")
     robot = _table(data.get("robot", {}), "robot")
     pc = _table(data.get("pc", {}), "pc")
@@ -381,5 +401,10 @@ def load_bench(path: str | Path) -> BenchConfig:
     speeds_t = _table(crane.get("rated_speed_mps", {}), "crane.rated_speed_mps")
     _no_unknown(speeds_t, {"bridge", "trolley", "hoist"}, "crane.rated_speed_mps")
     speeds = {k: _number(speeds_t, k, "crane.rated_speed_mps", positive=True) for k in ("bridge", "trolley", "hoist")}
-    return BenchConfig(ip(robot, "robot"), port(robot, "robot"), ip(pc, "pc"), port(pc, "pc"),
-                       _string(crane, "channel", "crane"), speeds)
+    robot_ip, robot_port, pc_ip, pc_port = ip(robot, "robot"), port(robot, "robot"), ip(pc, "pc"), port(pc, "pc")
+    channel = _string(crane, "channel", "crane")
+    try:
+        parse_channel_spec(channel)
+    except ValueError as exc:
+        raise SuiteError(f"crane.channel: {exc}") from None
+    return BenchConfig(robot_ip, robot_port, pc_ip, pc_port, channel, speeds)

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
+import sys
 import time
 from dataclasses import dataclass
 from datetime import datetime
@@ -75,8 +77,8 @@ def _target(args) -> Target:
 
     hardware = any([args.robot_ip, args.pc_ip, args.crane_channel, args.bench_file])
     if not hardware:
-        return Target(True, "127.0.0.1", args.command_port, "127.0.0.1", args.state_port,
-                      args.can_channel or DEFAULT_CHANNEL_SPEC)
+        return _checked(Target(True, "127.0.0.1", args.command_port, "127.0.0.1", args.state_port,
+                               args.can_channel or DEFAULT_CHANNEL_SPEC))
     if args.can_channel:
         raise ValueError("--can-channel selects the emulated crane's bus; for real hardware use --crane-channel")
     rated = None
@@ -92,7 +94,26 @@ def _target(args) -> Target:
     missing = [flag for flag, v in (("--robot-ip", robot_ip), ("--pc-ip", pc_ip), ("--crane-channel", channel)) if not v]
     if missing:
         raise ValueError(f"real hardware needs {', '.join(missing)} (or a --bench-file)")
-    return Target(False, robot_ip, robot_port, pc_ip, pc_port, channel, rated)
+    return _checked(Target(False, robot_ip, robot_port, pc_ip, pc_port, channel, rated))
+
+
+def _checked(target: Target) -> Target:
+    """``target`` if its addresses, ports and CAN channel spec are usable; else ``ValueError`` naming the
+    flag, so a typo is reported before anything is started."""
+    import ipaddress
+
+    from rcbench.protocols.canbus import parse_channel_spec
+
+    for flag, ip in (("--robot-ip", target.robot_ip), ("--pc-ip", target.pc_ip)):
+        try:
+            ipaddress.ip_address(ip)
+        except ValueError:
+            raise ValueError(f"{flag}: not an IP address: {ip!r}") from None
+    for flag, port in (("--command-port", target.robot_port), ("--state-port", target.pc_port)):
+        if not 1 <= port <= 65535:
+            raise ValueError(f"{flag}: a UDP port 1..65535, got {port}")
+    parse_channel_spec(target.crane_channel)
+    return target
 
 
 def _emulator_args(args, target: Target) -> dict[str, list[str]]:
@@ -159,9 +180,20 @@ def run(args: argparse.Namespace) -> int:
     from rcbench.harness.suite import load_suite
 
     console = Console(stderr=True)
+    # Every argument is checked before anything is started or written.
     suite = load_suite(args.suite)
-    trials = [suite.trial(name) for name in args.trial] if args.trial else list(suite.trials)
+    try:
+        trials = [suite.trial(name) for name in args.trial] if args.trial else list(suite.trials)
+    except KeyError as exc:
+        raise ValueError(f"--trial: {exc.args[0]}") from None
+    if args.stall_retries < 0:
+        raise ValueError(f"--stall-retries: an integer >= 0, got {args.stall_retries}")
+    if not (math.isfinite(args.stall_threshold_ms) and args.stall_threshold_ms > 0):
+        raise ValueError(f"--stall-threshold-ms: a finite number > 0, got {args.stall_threshold_ms}")
     target = _target(args)
+    if target.emulated:
+        BackplaneConfig(args.bench, args.base_port)     # bench name, base port
+        _emulator_args(args, target)                    # --emulator-arg NAME=ARG syntax
     if not target.emulated:
         _print_plan(console, suite, target, trials)
         if not args.confirm_hardware:
@@ -169,7 +201,13 @@ def run(args: argparse.Namespace) -> int:
             return 2
     out = args.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
-    return run_suite(suite, trials, target, args, out, console)
+    from rcbench.emulators.launcher import EmulatorStartError
+
+    try:
+        return run_suite(suite, trials, target, args, out, console)
+    except EmulatorStartError as exc:      # e.g. a bad --emulator-arg: the emulator's own message
+        print(f"rcbench trials: error: {exc}", file=sys.stderr)
+        return 2
 
 
 def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
@@ -238,8 +276,12 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
             runtime = ControlRuntime(suite, iiwa, crane, recorder, dead_emulators=dead, align_plant=align,
                                      progress=progress, method=args.method)
             runtime.connect(timeout_s=10.0)
-            runtime.move_to_start()
-            for i, spec in enumerate(trials):
+            start = runtime.move_to_start()
+            if not start.completed:
+                # A supervisor stop before the first trial (fault, lost wire): never start a trial from a
+                # pose it was not planned for, with a crane that was just disabled.
+                console.print(f"[red]could not reach the start pose: {start.reason}; no trial run[/red]")
+            for i, spec in enumerate(trials if start.completed else []):
                 for attempt in range(args.stall_retries + 1):
                     may_retry = attempt < args.stall_retries
                     outcome = runtime.run_trial(spec, args.stall_threshold_ms if may_retry else None)

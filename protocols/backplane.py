@@ -20,6 +20,7 @@ one host share CLOCK_MONOTONIC, which is what makes the one-way latency measurem
 from __future__ import annotations
 
 import json
+import math
 import struct
 from dataclasses import dataclass, field
 from typing import Any
@@ -89,7 +90,10 @@ def open_session(config: BackplaneConfig, role: str | None):
         raise ValueError(f"unknown backplane role {role!r}; known: {sorted(ROLE_PORT_OFFSET)}")
     zconf = zenoh.Config()
     for key, value in _flatten(config.zenoh_config_json(role)).items():
-        zconf.insert_json5(key, json.dumps(value))
+        try:
+            zconf.insert_json5(key, json.dumps(value))
+        except zenoh.ZError as exc:     # e.g. a malformed --router endpoint: a configuration error
+            raise ValueError(f"backplane configuration {key} = {value!r} rejected: {exc}") from None
     return zenoh.open(zconf)
 
 
@@ -174,14 +178,23 @@ _ROS1_TYPES = {"q": "int64", "Q": "uint64", "d": "float64", "I": "uint32", "H": 
 
 @dataclass(frozen=True)
 class SampleLayout:
-    """A fixed-layout little-endian sample: ``struct`` for one at a time, numpy dtype for bulk."""
+    """A fixed-layout little-endian sample: ``struct`` for one at a time, numpy dtype for bulk.
+
+    ``finite``: :meth:`unpack` rejects a NaN or infinite float field (SPEC 9: a decoder checks
+    finiteness), which is right for every physics sample on the backplane.  A layout that uses NaN
+    on purpose for "not known yet" (the harness's own recording layouts) sets ``finite=False``.
+    """
 
     name: str
     fields: tuple[tuple[str, str], ...]   # (field name, struct code)
+    finite: bool = True
     _struct: struct.Struct = field(init=False, repr=False, compare=False)
+    _float_fields: tuple[tuple[int, str], ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_struct", struct.Struct("<" + "".join(c for _, c in self.fields)))
+        object.__setattr__(self, "_float_fields",
+                           tuple((i, n) for i, (n, c) in enumerate(self.fields) if c in "fd"))
 
     @property
     def size(self) -> int:
@@ -195,9 +208,16 @@ class SampleLayout:
         return self._struct.pack(*values)
 
     def unpack(self, data: bytes | bytearray | memoryview) -> tuple:
+        """The field values; ``ValueError`` naming the problem for a wrong length or (``finite``)
+        a non-finite float field."""
         if len(data) != self._struct.size:
             raise ValueError(f"{self.name}: expected {self._struct.size} bytes, got {len(data)}")
-        return self._struct.unpack(data)
+        values = self._struct.unpack(data)
+        if self.finite:
+            for i, name in self._float_fields:
+                if not math.isfinite(values[i]):
+                    raise ValueError(f"{self.name}: field {name} is not finite ({values[i]!r})")
+        return values
 
     def ros1msg_schema(self) -> str:
         """The ROS 1 message definition of this layout: a ROS 1 message of fixed-size fields serialises

@@ -1,0 +1,316 @@
+"""The full shipped suite, run for real: wall time and overhead, loop timing, recorder cost in place and
+force -> crane-command latency over the whole suite (SPEC 8).
+
+Each run is ``python -m rcbench trials --suite S --out DIR --bench bench-suite-N --base-port ...`` on this
+bench's ports, started as a subprocess and timed from launch to exit (what a user waits for: Python
+start-up, emulators, trials, report).  Its figures come from its own recording
+(``rcbench.harness.analysis``):
+
+* trials' own real time = the sum of the trapezoid durations of every trial attempt recorded (a trial
+  re-run after a platform stall counts twice); overhead = wall time - that (target <= 10 s), split into
+  start-up (launch -> recorder open), approach (-> first trial start), between trials, and the end
+  (last trial end -> exit: safe stop, emulators stopped, analysis, report and figures);
+* wake error p50/p99/max over every control cycle of the suite (trials, moves and holds; target p99
+  <= 50 µs), compute overruns (target 0), platform stalls (late wake-ups / preemption, not counted as
+  overruns: see harness/runtime.py);
+* force -> crane latency: the crane's kernel receive stamp of each CAN command minus the wake time of the
+  cycle that produced it (as ``rcbench analyze``; target p99 <= 2 ms).  Beside it, for context, the age of
+  the force at the crane: the same receive stamp minus the kernel arrival of the newest state datagram
+  that cycle had (includes waiting for the loop's next wake);
+* recorder cost on the control thread, in place: the child process wraps the Recorder's control-thread
+  methods (cycle, timing, wire, log) with ``perf_counter_ns`` and sums them per cycle (the timing record
+  closes a cycle).  The wrapper adds one timer read (~0.1 µs) per call; nothing else differs from
+  ``python -m rcbench trials``.
+
+Runs (``--runs``): ``stock-4ms`` (the shipped suite, stock iiwa profile), ``fast-4ms``
+(``--emulator-profile fast``) and ``stock-1ms`` (a copy of the suite with period_s = 0.001 and the
+state timeout rescaled to the same 100 ms: 25 periods of 1 ms would be shorter than one 36 ms state
+period).
+
+    .venv/bin/python bench/bench_suite.py [--runs stock-4ms,fast-4ms,stock-1ms] [--keep DIR] [--json]
+
+Ports (bench ranges): Zenoh base 17850-17880, UDP 36100-36399, CAN multicast 43610-43613.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _benchfig import BenchResult, Figure, emit, log  # noqa: E402
+
+SCRIPT = "bench/bench_suite.py"
+ZENOH_BASE, UDP_BASE, CAN_BASE = 17850, 36100, 43610
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    name: str
+    profile: str
+    period_s: float | None        # None: the suite's own
+
+
+RUNS = {
+    "stock-4ms": RunConfig("stock-4ms", "stock", None),
+    "fast-4ms": RunConfig("fast-4ms", "fast", None),
+    "stock-1ms": RunConfig("stock-1ms", "stock", 0.001),
+    "fast-1ms": RunConfig("fast-1ms", "fast", 0.001),
+}
+
+
+# --- the instrumented child: `python -m rcbench <argv>` with the recorder's calls timed ------------------
+
+def child_main(cost_path: str, argv: list[str]) -> int:
+    import atexit
+    import threading
+    from array import array
+    from time import perf_counter_ns
+
+    from rcbench.harness import cli
+    from rcbench.harness.recorder import Recorder
+
+    control_thread = threading.get_ident()
+    pending = [0]
+    per_cycle = array("q")
+
+    def timed(fn, closes_cycle: bool = False):
+        def wrapper(self, *args):
+            if threading.get_ident() != control_thread:
+                return fn(self, *args)
+            t0 = perf_counter_ns()
+            fn(self, *args)
+            pending[0] += perf_counter_ns() - t0
+            if closes_cycle:
+                per_cycle.append(pending[0])
+                pending[0] = 0
+        return wrapper
+
+    for name in ("cycle", "wire", "log", "udp_tx", "udp_rx", "can_tx", "can_rx"):
+        setattr(Recorder, name, timed(getattr(Recorder, name)))
+    Recorder.timing = timed(Recorder.timing, closes_cycle=True)
+    atexit.register(lambda: np.save(cost_path, np.frombuffer(per_cycle, np.int64)))
+    return cli.main(argv)
+
+
+# --- one run --------------------------------------------------------------------------------------------
+
+def suite_text_for(config: RunConfig, source_text: str) -> str:
+    """The suite's TOML, with period_s replaced (and the state timeout kept the same in seconds)."""
+    from rcbench.harness.suite import parse_suite
+
+    if config.period_s is None:
+        return source_text
+    suite = parse_suite(source_text)
+    timeout_s = suite.supervisor.state_timeout_periods * suite.period_s
+    text, n = re.subn(r"^period_s\s*=\s*[0-9.eE+-]+", f"period_s = {config.period_s!r}", source_text, flags=re.M)
+    if n != 1:
+        raise ValueError("suite TOML: no top-level period_s line to replace")
+    periods = round(timeout_s / config.period_s)
+    text, n = re.subn(r"^state_timeout_periods\s*=\s*\d+", f"state_timeout_periods = {periods}", text, flags=re.M)
+    if n != 1:
+        raise ValueError("suite TOML: no state_timeout_periods line to replace")
+    parse_suite(text)           # still valid
+    return text
+
+
+def run_one(config: RunConfig, index: int, suite_source: str, trials: list[str], work: Path) -> dict:
+    from rcbench.harness.analysis import analyze, load_recording, match_latency_ns, platform_stalls
+
+    out = work / config.name
+    out.mkdir(parents=True, exist_ok=True)
+    suite_path = out / "suite.toml"
+    suite_path.write_text(suite_text_for(config, suite_source))
+    cost_path = out / "recorder_cost_ns.npy"
+    zenoh_base, udp_base, can_port = ZENOH_BASE + 10 * index, UDP_BASE + 100 * index, CAN_BASE + index
+    argv = ["trials", "--suite", str(suite_path), "--out", str(out), "--bench", f"bench-suite-{index}",
+            "--base-port", str(zenoh_base), "--command-port", str(udp_base + 2), "--state-port", str(udp_base + 8),
+            "--can-channel", f"udp_multicast:239.74.163.2:{can_port}", "--emulator-profile", config.profile]
+    for name in trials:
+        argv += ["--trial", name]
+    cmd = [sys.executable, __file__, "--child", str(cost_path), "--", *argv]
+    log(f"[suite] {config.name}: python -m rcbench {' '.join(argv)}")
+    console = out / "console.log"
+    with console.open("wb") as f:
+        t_launch = time.monotonic_ns()
+        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, timeout=900)
+        t_exit = time.monotonic_ns()
+    wall_s = (t_exit - t_launch) / 1e9
+    log(f"[suite] {config.name}: exit {proc.returncode} after {wall_s:.1f} s")
+    if not (out / "trials.mcap").exists():
+        tail = console.read_text(errors="replace")[-3000:]
+        raise RuntimeError(f"{config.name}: no recording; console tail:\n{tail}")
+    rec = load_recording(out / "trials.mcap")
+    result = analyze(rec)
+    attempts = [t for t in result.trials if t.t_start_ns > 0 and t.spec is not None]
+    measured = [(t.t_end_ns - t.t_start_ns) / 1e9 for t in attempts]
+    # a trial's own real time is its trapezoid's duration; one the supervisor cut short ran for less
+    trial_time_s = sum(t.spec.trapezoid.duration_s if t.complete and not t.stop_reason else m
+                       for t, m in zip(attempts, measured))
+    measured_s = sum(measured)
+    rec_start = int(rec.metadata.get("recording", {}).get("start_monotonic_ns", t_launch))
+    first = min((t.t_start_ns for t in attempts), default=rec_start)
+    last = max((t.t_end_ns for t in attempts), default=rec_start)
+    overhead = {"startup_s": (rec_start - t_launch) / 1e9, "approach_s": (first - rec_start) / 1e9,
+                "between_trials_s": (last - first) / 1e9 - measured_s, "end_s": (t_exit - last) / 1e9}
+    tim = rec.array("/control/timing")
+    stalls = platform_stalls(tim)
+    tm = result.timing
+
+    def us(d: dict) -> dict:
+        return {k: (v * 1e3 if k != "n" else v) for k, v in d.items()}
+
+    # Force -> crane: only CAN commands a control cycle sent (between its wake and the end of its compute);
+    # the frames of connect(), safe_stop() and reenable_crane() have no producing cycle.
+    # (analysis.timing["force_to_crane_ms"] matches every frame to the last wake before it.)
+    wake_t = tim["wake_ns"].astype(np.int64)
+    can_tx, crane_rx = rec.array("/wire/can/tx"), rec.array("/emulator/crane/wire_rx")
+    lat = match_latency_ns(can_tx["t_ns"], can_tx["digest"], crane_rx["t_ns"], crane_rx["digest"],
+                           int(result_window_s(rec) * 1e9))
+    idx = np.searchsorted(wake_t, can_tx["t_ns"], "right") - 1
+    i = np.maximum(idx, 0)
+    in_cycle = (idx >= 0) & (can_tx["t_ns"] <= wake_t[i] + tim["compute_ns"][i].astype(np.int64))
+    ok = in_cycle & (lat >= 0)
+    f2c = (can_tx["t_ns"] + lat - wake_t[i])[ok].astype(np.float64) / 1e6
+    f2c_stats = _stats(f2c) | {"outside_cycles": int(np.count_nonzero(~in_cycle)),
+                               "unmatched": int(np.count_nonzero(in_cycle & (lat < 0)))}
+    # ... and, for context, the force's age there: minus the kernel arrival of the newest state at that wake
+    rx_t = np.sort(rec.column("/wire/udp/rx", "t_ns"))
+    j = np.searchsorted(rx_t, wake_t[i], "right") - 1
+    ok_age = ok & (j >= 0)
+    age = (can_tx["t_ns"] + lat - rx_t[np.maximum(j, 0)])[ok_age].astype(np.float64) / 1e6
+    force_age = _stats(age)
+    cost = np.load(cost_path) if cost_path.exists() else np.zeros(0)
+    recorder = ({"n": int(len(cost)), "median_us": float(np.median(cost) / 1e3),
+                 "p99_us": float(np.percentile(cost, 99) / 1e3), "max_us": float(cost.max() / 1e3)}
+                if len(cost) else {"n": 0})
+    failures = [f"{t.name}: {c.name} {c.measured if c.measured is None else round(c.measured, 4)} {c.unit}"
+                for t in result.trials if not t.superseded for c in t.failures()]
+    failures += [f"{t.name}: {t.stop_reason}" for t in result.trials if not t.superseded and t.stop_reason]
+    not_run = [t.name for t in result.trials if t.t_start_ns == 0]
+    failures += [f"{name}: not run (the suite stopped before it)" for name in not_run]
+    d = {
+        "run": config.name, "profile": config.profile, "period_s": rec.suite.period_s, "exit_code": proc.returncode,
+        "passed": result.passed, "failures": failures, "wall_s": wall_s, "trials_s": trial_time_s,
+        "trials_measured_s": measured_s, "attempts": len(attempts),
+        "reruns": sum(1 for t in attempts if t.superseded), "overhead_s": wall_s - trial_time_s,
+        "complete": not not_run and all(t.complete and not t.stop_reason for t in attempts if not t.superseded),
+        "overhead_parts": overhead, "wake_error_us": us(tm["wake_error_ms"]), "compute_us": us(tm["compute_ms"]),
+        "overruns": tm["overruns"]["n"], "platform_stalls": stalls, "force_to_crane_ms": f2c_stats,
+        "force_to_crane_ms_analysis": tm["force_to_crane_ms"],
+        "force_age_at_crane_ms": force_age, "udp_latency_ms": tm["udp_latency_ms"],
+        "can_latency_ms": tm["can_latency_ms"], "state_inter_arrival_ms": tm.get("state_inter_arrival_ms", {}),
+        "recorder_cost": recorder, "recording": str(out / "trials.mcap"), "command": "python -m rcbench " + " ".join(argv),
+    }
+    log(f"[suite] {config.name}: {'PASS' if result.passed else 'FAIL'}; trials {trial_time_s:.1f} s, overhead "
+        f"{d['overhead_s']:.1f} s {overhead}; wake p99 {d['wake_error_us'].get('p99', float('nan')):.1f} µs; "
+        f"overruns {d['overruns']}; stalls {stalls}; recorder {recorder}; f2c {d['force_to_crane_ms']}")
+    if failures:
+        log(f"[suite] {config.name}: failing: {failures}")
+    return d
+
+
+def _stats(x_ms: np.ndarray) -> dict:
+    if len(x_ms) == 0:
+        return {"n": 0}
+    return {"n": int(len(x_ms)), "p50": float(np.percentile(x_ms, 50)), "p99": float(np.percentile(x_ms, 99)),
+            "max": float(x_ms.max())}
+
+
+def result_window_s(rec) -> float:
+    suite = rec.suite
+    return suite.analysis.latency_match_window_s if suite is not None else 0.1
+
+
+# --- figures --------------------------------------------------------------------------------------------
+
+def figures(result: BenchResult, runs: list[dict]) -> None:
+    for r in runs:
+        n = r["run"]
+        cmd = f".venv/bin/python {SCRIPT} --runs {n}"
+        parts = r["overhead_parts"]
+        wake, f2c, rc = r["wake_error_us"], r["force_to_crane_ms"], r["recorder_cost"]
+        stalls = r["platform_stalls"]
+        result.add(
+            Figure(f"suite.{n}.wall_s", f"suite {n}: wall time (launch → exit)", r["wall_s"], "s", command=cmd,
+                   note=f"{'PASS' if r['passed'] else 'FAIL: ' + '; '.join(r['failures'])[:200]}"),
+            Figure(f"suite.{n}.trials_s", f"suite {n}: trials' own real time", r["trials_s"], "s", command=cmd,
+                   note=f"{r['attempts']} attempts, {r['reruns']} re-run(s) after a platform stall"),
+            # an aborted suite's overhead says nothing about the target: no verdict then
+            Figure(f"suite.{n}.overhead_s", f"suite {n}: overhead beyond the trials", r["overhead_s"], "s",
+                   10.0 if r["complete"] else None, target_source="spec 8", command=cmd,
+                   note=("" if r["complete"] else "suite did not run to the end, not comparable: ") +
+                        "start-up {startup_s:.1f} + approach {approach_s:.1f} + between {between_trials_s:.1f} + "
+                        "end {end_s:.1f} s".format(**parts)),
+            Figure(f"suite.{n}.wake_p99_us", f"suite {n}: loop wake error p99 ({r['period_s'] * 1e3:g} ms)",
+                   wake.get("p99"), "µs", 50.0, target_source="spec 8", command=cmd,
+                   note=f"p50 {wake.get('p50', 0):.1f}, max {wake.get('max', 0):.0f} µs over {wake.get('n', 0)} cycles"),
+            Figure(f"suite.{n}.overruns", f"suite {n}: compute overruns", float(r["overruns"]), "", 0.0,
+                   target_source="spec 8", command=cmd),
+            Figure(f"suite.{n}.platform_stalls", f"suite {n}: platform stalls (not overruns)",
+                   float(stalls["cycles"]), "cycles", command=cmd, note=f"longest {stalls['max_ms']:.1f} ms"),
+            Figure(f"suite.{n}.recorder_median_us", f"suite {n}: recorder cost per cycle, median (in place)",
+                   rc.get("median_us"), "µs", 10.0, target_source="spec 8", command=cmd,
+                   note=f"p99 {rc.get('p99_us', 0):.1f}, max {rc.get('max_us', 0):.0f} µs over {rc.get('n', 0)} cycles"),
+        )
+        for stat in ("p50", "p99", "max"):
+            v = f2c.get(stat)
+            result.add(Figure(f"suite.{n}.force_to_crane_{stat}_ms", f"suite {n}: force → crane command {stat}", v,
+                              "ms", 2.0 if stat == "p99" else None, target_source="spec 8" if stat == "p99" else "",
+                              command=cmd, note=(f"{f2c.get('n', 0)} CAN commands sent by a cycle; {f2c.get('outside_cycles', 0)} "
+                                                 f"sent outside cycles excluded") if stat == "p99" else ""))
+        age = r["force_age_at_crane_ms"]
+        result.add(Figure(f"suite.{n}.force_age_p99_ms", f"suite {n}: force age at the crane p99 (context)",
+                          age.get("p99"), "ms", command=cmd,
+                          note=f"p50 {age.get('p50', 0):.2f} ms: state arrival → crane receive, includes the wait "
+                               f"for the next wake"))
+
+
+def main() -> int:
+    if len(sys.argv) >= 3 and sys.argv[1] == "--child":
+        rest = sys.argv[3:]
+        if rest and rest[0] == "--":
+            rest = rest[1:]
+        return child_main(sys.argv[2], rest)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", default="stock-4ms,fast-4ms,stock-1ms",
+                    help=f"comma-separated, of {', '.join(RUNS)} (default %(default)s)")
+    ap.add_argument("--suite", type=Path, default=None, help="suite TOML (default: the shipped one)")
+    ap.add_argument("--trial", action="append", default=[], help="run only this trial (repeatable)")
+    ap.add_argument("--keep", type=Path, default=None, help="keep the runs (recordings, reports) in this folder")
+    ap.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout")
+    args = ap.parse_args()
+    from rcbench.harness.suite import load_suite
+
+    names = [n.strip() for n in args.runs.split(",") if n.strip()]
+    unknown = [n for n in names if n not in RUNS]
+    if unknown:
+        ap.error(f"unknown run(s) {unknown}; known: {', '.join(RUNS)}")
+    source = load_suite(args.suite).source_text
+    command = f".venv/bin/python {SCRIPT} --runs {','.join(names)}"
+    result = BenchResult("suite", command)
+    work = Path(tempfile.mkdtemp(prefix="rcbench-bench-suite-")) if args.keep is None else args.keep
+    runs = []
+    try:
+        for name in names:
+            runs.append(run_one(RUNS[name], list(RUNS).index(name), source, args.trial, work))
+    finally:
+        if args.keep is None:
+            shutil.rmtree(work, ignore_errors=True)
+    figures(result, runs)
+    result.details = {"runs": runs}
+    emit(result, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

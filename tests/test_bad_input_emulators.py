@@ -1,0 +1,590 @@
+"""Bad input over real sockets and buses (issue 5): nothing crashes, nothing moves.
+
+The emulators run as subprocesses and are attacked through their real wires: the iiwa's UDP command
+port (oversized, truncated, spliced, NaN/inf datagrams, replays, spoofed sources), the crane's CAN bus
+(remote, error, extended-id and FD frames, DLC mismatches, non-frames, stale and replayed counters),
+and every emulator's Zenoh fault key and the plant's control key (garbage JSON).  Each test checks
+that the emulator stays alive (process running, liveliness token present), counts the rejections
+(status JSON, wire_rx events, event log) and does not move unless a valid command says so.
+The client side (iiwa state from spoofed addresses, crane frames with bad CRCs and stale counters)
+runs in-process on real sockets / python-can's virtual bus.
+
+What the devices do with a replay, documented and asserted here: the iiwa protocol has no sequence
+number, so a replayed pose is indistinguishable from a new one -- the emulator refuses it only when
+it would jump farther than the step limit (``max_step_mm``, 25 mm) from the current pose, like any
+command.  A CAN frame replayed with a repeated or older alive counter is stale and rejected; the
+4-bit counter cannot tell a replay with a fresh counter from the genuine next frame (CAN has no
+authentication; the alive counter detects repeated and delayed frames, not a deliberate injection).
+
+Ports of this file: Zenoh base 17900-17950, UDP 37000-37199, CAN multicast 43700-43719, benches fuzz-*.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+
+import can
+import msgpack
+import numpy as np
+import pytest
+from can.interfaces.udp_multicast.utils import pack_message
+
+from rcbench.controllers import kinematics as kin
+from rcbench.emulators.launcher import EmulatorSet
+from rcbench.harness.crane_client import CraneClient
+from rcbench.harness.iiwa_client import IiwaClient
+from rcbench.protocols import crane as crane_proto
+from rcbench.protocols import iiwa as iiwa_proto
+from rcbench.protocols.backplane import EE_POSITION, TROLLEY_POSITION, WIRE_EVENT, BackplaneConfig, open_session
+from rcbench.protocols.crane import CraneState, FaultBits, LimitBits, WireVerdict
+from rcbench.protocols.iiwa import HOME_POSE, CartesianPose, CommandVerdict, IiwaState
+
+GROUP = "239.74.163.2"
+HOME_P = np.array(HOME_POSE.position_m)
+NON_FINITE_PATTERNS = tuple(struct.pack("<Q", bits) for bits in (
+    0x7FF8000000000000, 0xFFF8000000000000, 0x7FF0000000000001, 0x7FF4000000000000,
+    0x7FFFFFFFFFFFFFFF, 0xFFFFFFFFFFFFFFFF, 0x7FF0000000000000, 0xFFF0000000000000))
+
+
+# --- helpers -----------------------------------------------------------------------------------------
+
+class Backplane:
+    """A test's own Zenoh session on one bench: collects what it is told to, checks liveliness."""
+
+    def __init__(self, bench: str, base_port: int, **keys: str) -> None:
+        self.config = BackplaneConfig(bench, base_port)
+        self.keys = self.config.keys
+        self.session = open_session(self.config, None)
+        self._lock = threading.Lock()
+        self._samples: dict[str, list[bytes]] = {name: [] for name in keys}
+        self._subs = [self.session.declare_subscriber(key, self._collector(name)) for name, key in keys.items()]
+
+    def _collector(self, name: str):
+        def collect(sample) -> None:
+            with self._lock:
+                self._samples[name].append(bytes(sample.payload.to_bytes()))
+        return collect
+
+    def taken(self, name: str) -> list[bytes]:
+        with self._lock:
+            return list(self._samples[name])
+
+    def clear(self, name: str) -> None:
+        with self._lock:
+            self._samples[name].clear()
+
+    def json(self, name: str) -> list[dict]:
+        return [json.loads(s) for s in self.taken(name)]
+
+    def fresh_status(self, name: str = "status", timeout_s: float = 3.0) -> dict:
+        """A status JSON published after this call (the emulators publish at 5 Hz)."""
+        seen = len(self.taken(name))
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            samples = self.taken(name)
+            if len(samples) > seen:
+                return json.loads(samples[-1])
+            time.sleep(0.02)
+        raise AssertionError(f"no fresh {name} within {timeout_s} s")
+
+    def alive(self, emulator: str) -> bool:
+        return any(reply.ok is not None for reply in self.session.liveliness().get(self.keys.alive(emulator),
+                                                                                  timeout=1.0))
+
+    def wait_alive(self, emulator: str, timeout_s: float = 30.0) -> None:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if self.alive(emulator):
+                return
+            time.sleep(0.1)
+        raise AssertionError(f"{emulator} never came alive")
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self.session.close()
+
+
+@pytest.fixture
+def spawn():
+    """Start a subprocess; every one is terminated (SIGTERM, then SIGKILL) when the test ends."""
+    procs: list[subprocess.Popen] = []
+
+    def start(*argv: str) -> subprocess.Popen:
+        proc = subprocess.Popen([sys.executable, "-m", *argv], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                text=True)
+        procs.append(proc)
+        return proc
+
+    yield start
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+@pytest.fixture
+def closing():
+    """Close what the test registers (sockets, sessions, buses), also when it fails."""
+    things = []
+    yield things.append
+    for thing in reversed(things):
+        thing.shutdown() if isinstance(thing, can.BusABC) else thing.close()
+
+
+def udp_socket(address: tuple[str, int], timeout_s: float = 3.0) -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    sock.bind(address)
+    sock.settimeout(timeout_s)
+    return sock
+
+
+def drain(sock: socket.socket) -> list[bytes]:
+    """Everything queued in ``sock`` (non-blocking)."""
+    out = []
+    sock.setblocking(False)
+    try:
+        while True:
+            out.append(sock.recv(65535))
+    except BlockingIOError:
+        pass
+    finally:
+        sock.settimeout(3.0)
+    return out
+
+
+def command_at(dx_mm: float) -> bytes:
+    """A valid command: the home pose moved ``dx_mm`` along x."""
+    return iiwa_proto.encode_command(HOME_POSE.translated_m(dx_mm / 1000.0))
+
+
+def flange_x_mm(state_payload: bytes) -> float:
+    return kin.forward(iiwa_proto.decode_state(state_payload).joint_pos_rad)[0][0] * 1000.0
+
+
+def iiwa_args(bench: str, base_port: int, udp_base: int, *extra: str) -> list[str]:
+    return ["rcbench.emulators.iiwa", "--bench", bench, "--base-port", str(base_port), "--command-port", str(udp_base),
+            "--state-port", str(udp_base + 1), "--profile", "fast", "--no-command-timeout-s", "60", *extra]
+
+
+def iiwa_backplane(bench: str, base_port: int) -> Backplane:
+    keys = BackplaneConfig(bench).keys
+    return Backplane(bench, base_port, status=keys.status("iiwa"), events=keys.events("iiwa"),
+                     ee=keys.ee_position, rx=keys.wire_rx("iiwa"), truth=keys.truth("iiwa"))
+
+
+# --- iiwa: malformed, oversized, non-finite and spoofed datagrams --------------------------------------
+
+def iiwa_flood() -> list[tuple[CommandVerdict, bytes]]:
+    """(expected verdict, datagram) of the flood; valid commands are not among them."""
+    home = command_at(0.0)
+    other = command_at(3.0)
+    rng = random.Random(3)
+    flood = [(CommandVerdict.WRONG_LENGTH, home[:n]) for n in range(48)]                    # truncated
+    flood += [(CommandVerdict.WRONG_LENGTH, home + home[:k]) for k in (1, 8, 47, 48)]        # extended, doubled
+    flood.append((CommandVerdict.WRONG_LENGTH, bytes(iiwa_proto.STATE_SIZE)))               # a state to the robot
+    for _ in range(12):                                                                       # spliced
+        data = home[:rng.randint(0, 48)] + other[rng.randint(0, 48):]
+        if len(data) != 48:
+            flood.append((CommandVerdict.WRONG_LENGTH, data))
+    flood += [(CommandVerdict.WRONG_LENGTH, home * (n // 48) + bytes(n % 48))                # oversized
+              for n in (1500, 2047, 2048, 2049, 9000, 32768, 65507)]
+    for offset in range(0, 48, 8):                                                          # NaN/inf everywhere
+        for pattern in NON_FINITE_PATTERNS:
+            flood.append((CommandVerdict.NON_FINITE, home[:offset] + pattern + home[offset + 8:]))
+    far = (HOME_POSE.translated_m(0.100), HOME_POSE.translated_m(-1e300), HOME_POSE.translated_m(dz_m=1e305),
+           CartesianPose(*HOME_POSE.as_tuple()[:3], HOME_POSE.A_rad + 0.5, 0.0, math.pi),
+           CartesianPose(*HOME_POSE.as_tuple()[:5], math.pi + 0.2))
+    flood += [(CommandVerdict.STEP_TOO_LARGE, iiwa_proto.encode_command(p)) for p in far]  # jumps: refused
+    return flood
+
+
+@pytest.mark.slow
+def test_iiwa_flood_from_the_pc_and_a_spoofed_source_is_counted_and_never_moves(spawn, closing):
+    bench, base, udp = "fuzz-iiwa-flood", 17900, 37000
+    proc = spawn(*iiwa_args(bench, base, udp))
+    pc = udp_socket(("127.0.0.1", udp + 1))
+    spoofer = udp_socket(("127.0.0.2", udp + 2))          # another host's address on the loopback net
+    bp = iiwa_backplane(bench, base)
+    for thing in (pc, spoofer, bp):
+        closing(thing)
+    bp.wait_alive("iiwa")
+    pc.recv(4096)                                         # the robot streams state
+    time.sleep(0.5)                                       # let the subscriptions reach the emulator
+    bp.clear("ee")
+
+    flood = iiwa_flood()
+    for i, (_, datagram) in enumerate(flood):
+        (pc if i % 2 else spoofer).sendto(datagram, ("127.0.0.1", udp))
+        if len(datagram) > 4096 or i % 20 == 19:
+            time.sleep(0.005)                             # within the socket buffer: the counts must be exact
+    time.sleep(0.5)
+    states_during_flood = drain(pc)
+
+    status = bp.fresh_status()
+    assert proc.poll() is None and bp.alive("iiwa")
+    expected = {v.name.lower(): sum(1 for verdict, _ in flood if verdict == v) for v in CommandVerdict}
+    assert status["rx_datagrams"] == len(flood)
+    assert status["rx_verdicts"] == expected and status["rx_rejected"] == len(flood)
+    assert status["connected"] is False and status["client"] is None
+    rx = [WIRE_EVENT.unpack(s) for s in bp.taken("rx")]
+    assert sorted(e[4] for e in rx) == sorted(int(v) for v, _ in flood)
+    # no motion: every 1 kHz flange sample and every state datagram sent meanwhile is the home pose
+    ee = np.array([EE_POSITION.unpack(s)[1:] for s in bp.taken("ee")])
+    assert len(ee) > 300 and np.abs(ee - HOME_P).max() < 1e-9
+    assert len(states_during_flood) > 50
+    assert all(abs(flange_x_mm(s) - HOME_POSE.x_mm) < 1e-6 for s in states_during_flood)
+    truth = [iiwa_proto.IIWA_TRUTH.unpack(s) for s in bp.taken("truth")]
+    assert {t[-1] for t in truth} == {0} and all(t[1] == HOME_P[0] for t in truth)   # target untouched
+    rejected_events = [e for e in bp.json("events") if e["message"].startswith("command ignored")]
+    assert rejected_events and {e["source"].split(":")[0] for e in rejected_events} == {"127.0.0.1", "127.0.0.2"}
+    assert drain(spoofer) == []                           # state goes to the configured PC only
+
+    # The wire has no authentication (SPEC 4.1): a VALID command is valid from any source.  The robot
+    # follows it, but still streams state to the configured PC address, not to the sender.
+    for _ in range(20):
+        spoofer.sendto(command_at(2.0), ("127.0.0.1", udp))
+        time.sleep(0.01)
+    time.sleep(0.2)
+    status = bp.fresh_status()
+    assert status["rx_verdicts"]["valid"] == 20 and status["client"] == f"127.0.0.2:{udp + 2}"
+    assert flange_x_mm(drain(pc)[-1]) == pytest.approx(HOME_POSE.x_mm + 2.0, abs=0.01)
+    assert drain(spoofer) == []
+    print(f"\niiwa flood: {len(flood)} datagrams (up to 65507 bytes) from 127.0.0.1 and 127.0.0.2 "
+          f"rejected as {expected}; {len(states_during_flood)} state datagrams sent meanwhile")
+
+
+@pytest.mark.slow
+def test_iiwa_replayed_command_is_refused_only_when_it_would_jump(spawn, closing):
+    """No sequence number on the wire: a replay is a new command.  The step limit (25 mm from the
+    current pose) is what refuses a stale pose replayed after the robot has moved on."""
+    bench, base, udp = "fuzz-iiwa-replay", 17910, 37010
+    proc = spawn(*iiwa_args(bench, base, udp))
+    pc = udp_socket(("127.0.0.1", udp + 1))
+    attacker = udp_socket(("127.0.0.1", udp + 2))
+    bp = iiwa_backplane(bench, base)
+    for thing in (pc, attacker, bp):
+        closing(thing)
+    bp.wait_alive("iiwa")
+    pc.recv(4096)
+    time.sleep(0.5)
+
+    recorded = {}
+    for k in range(41):                                   # the controller moves +40 mm at 0.1 m/s
+        datagram = command_at(float(k))
+        pc.sendto(datagram, ("127.0.0.1", udp))
+        if k in (0, 30):
+            recorded[k] = datagram                        # what a listener on the wire recorded
+        time.sleep(0.01)
+    for _ in range(30):                                   # and holds there
+        pc.sendto(command_at(40.0), ("127.0.0.1", udp))
+        time.sleep(0.01)
+    time.sleep(0.1)
+    assert flange_x_mm(drain(pc)[-1]) == pytest.approx(HOME_POSE.x_mm + 40.0, abs=0.01)
+    before = bp.fresh_status()["rx_verdicts"]
+    assert before["valid"] == 71 and before["step_too_large"] == 0
+
+    # the pose recorded at the start, replayed 40 mm away: refused every time, no motion
+    bp.clear("ee")
+    for _ in range(10):
+        attacker.sendto(recorded[0], ("127.0.0.1", udp))
+        time.sleep(0.01)
+    time.sleep(0.2)
+    after = bp.fresh_status()["rx_verdicts"]
+    assert after["step_too_large"] == 10 and after["valid"] == before["valid"]
+    ee = np.array([EE_POSITION.unpack(s)[1] for s in bp.taken("ee")])
+    assert len(ee) > 100 and ee.max() - ee.min() < 1e-6
+    assert ee.mean() == pytest.approx(HOME_P[0] + 0.040, abs=1e-5)
+
+    # the pose recorded at +30 mm, 10 mm away: indistinguishable from a new command, so it is taken
+    attacker.sendto(recorded[30], ("127.0.0.1", udp))
+    time.sleep(0.4)
+    assert bp.fresh_status()["rx_verdicts"]["valid"] == before["valid"] + 1
+    assert flange_x_mm(drain(pc)[-1]) == pytest.approx(HOME_POSE.x_mm + 30.0, abs=0.05)
+    assert proc.poll() is None and bp.alive("iiwa")
+
+
+# --- crane: frames that are not valid commands ----------------------------------------------------------
+
+def crane_backplane(bench: str, base_port: int) -> Backplane:
+    keys = BackplaneConfig(bench).keys
+    return Backplane(bench, base_port, status=keys.status("crane"), events=keys.events("crane"),
+                     position=keys.trolley_position, rx=keys.wire_rx("crane"), truth=keys.truth("crane"))
+
+
+def wait_crane_state(bp: Backplane, state: str, timeout_s: float = 15.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if bp.taken("status") and json.loads(bp.taken("status")[-1])["state"] == state:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"crane never {state}")
+
+
+TRUTH_STATE, TRUTH_TROLLEY_CMD, TRUTH_TROLLEY_V = 1, 4, 7     # CRANE_TRUTH indices
+
+
+@pytest.mark.slow
+def test_crane_bus_garbage_and_replayed_counters_are_counted_and_never_move(spawn, closing):
+    bench, base, port = "fuzz-crane", 17920, 43700
+    proc = spawn("rcbench.emulators.crane", "--channel", f"udp_multicast:{GROUP}:{port}", "--bench", bench,
+                 "--base-port", str(base))
+    bus = can.Bus(interface="udp_multicast", channel=GROUP, port=port, hop_limit=0, fd=False)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)     # never off this host
+    bp = crane_backplane(bench, base)
+    for thing in (bus, raw, bp):
+        closing(thing)
+    bp.wait_alive("crane")
+    wait_crane_state(bp, "READY")
+    start = json.loads(bp.taken("status")[-1])["position_m"]
+
+    def send(can_id: int, data: bytes = b"", **kw) -> None:
+        bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=kw.pop("is_extended_id", False), **kw))
+
+    def send_raw(message: can.Message | None = None, datagram: bytes | None = None) -> None:
+        raw.sendto(pack_message(message) if message is not None else datagram, (GROUP, port))
+
+    fresh = crane_proto.encode_command(0, 10000, 0, True, 1)         # full speed, counter 1: would be valid
+    send(crane_proto.COMMAND_ID, crane_proto.encode_command(0, 0, 0, False, 0))   # counter 0, Enable low
+    time.sleep(0.05)
+    rng = random.Random(9)
+    n = 40
+    for _ in range(n):
+        # CAN format violations carrying a valid fresh payload: judged FORMAT, never a command
+        send(crane_proto.COMMAND_ID, is_remote_frame=True, dlc=8)
+        send(crane_proto.COMMAND_ID, fresh, is_error_frame=True)
+        send(crane_proto.COMMAND_ID, fresh, is_extended_id=True)
+        # datagrams that are no CAN frame for python-can: undecodable
+        send_raw(can.Message(arbitration_id=crane_proto.COMMAND_ID, dlc=8, data=fresh[:3], is_extended_id=False,
+                             check=False))                                         # DLC 8, 3 data bytes
+        send_raw(can.Message(arbitration_id=0x920, data=fresh, is_extended_id=False, check=False))  # 12-bit id
+        send_raw(datagram=msgpack.packb([1, 2, 3]))
+        send_raw(datagram=msgpack.packb({"arbitration_id": "0x120", "data": "x"}))
+        send_raw(datagram=rng.randbytes(9000))                                     # oversized noise
+        # CAN FD on a classic bus: python-can drops it before the emulator sees it (not counted)
+        send_raw(can.Message(arbitration_id=crane_proto.COMMAND_ID, data=fresh, is_fd=True, is_extended_id=False))
+        time.sleep(0.003)
+    time.sleep(0.5)
+    status = bp.fresh_status()
+    assert proc.poll() is None and bp.alive("crane")
+    assert (status["rx_valid"], status["rx_format"], status["rx_undecodable"]) == (1, 3 * n, 5 * n)
+    assert status["state"] == "READY" and status["rx_crc"] == status["rx_stale"] == 0
+    rx_verdicts = [WIRE_EVENT.unpack(s)[4] for s in bp.taken("rx")]
+    assert rx_verdicts.count(WireVerdict.FORMAT) == 3 * n and rx_verdicts.count(WireVerdict.VALID) == 1
+
+    # REMOTE_ACTIVE at zero speed; after every genuine command a recorded full-speed frame is replayed
+    # twice: with the counter just used (a repeat) and with one 3 steps back (an old frame).  Both stale.
+    counter, genuine = 1, 0
+    deadline = time.monotonic()
+    while genuine < 150:
+        send(crane_proto.COMMAND_ID, crane_proto.encode_command(0, 0, 0, True, counter))
+        send(crane_proto.COMMAND_ID, crane_proto.encode_command(0, 10000, 0, True, counter))
+        send(crane_proto.COMMAND_ID, crane_proto.encode_command(0, 10000, 0, True, (counter - 3) % 16))
+        counter, genuine = (counter + 1) % 16, genuine + 1
+        deadline += 0.01
+        time.sleep(max(0.0, deadline - time.monotonic()))
+    time.sleep(0.3)
+    status = bp.fresh_status()
+    assert proc.poll() is None and bp.alive("crane")
+    assert status["rx_stale"] == 2 * genuine and status["rx_valid"] == 1 + genuine
+    truth = [crane_proto.CRANE_TRUTH.unpack(s) for s in bp.taken("truth")]
+    assert any(t[TRUTH_STATE] == CraneState.REMOTE_ACTIVE for t in truth)
+    assert all(t[TRUTH_TROLLEY_CMD] == 0.0 and t[TRUTH_TROLLEY_V] == 0.0 for t in truth)
+    positions = {TROLLEY_POSITION.unpack(s)[1:] for s in bp.taken("position")}
+    assert positions == {(start["trolley"], start["bridge"], start["hoist"])}
+    assert any(e["message"] == "frame rejected: stale" for e in bp.json("events"))
+    print(f"\ncrane: {3 * n} format violations, {5 * n} non-frames, {n} FD frames (dropped by python-can), "
+          f"{2 * genuine} replayed stale frames among {genuine} genuine: state {status['state']}, "
+          f"watchdog trips {status['watchdog_trips']}, trolley never moved")
+
+
+# --- every emulator's fault key, the plant's control key: garbage JSON -----------------------------------
+
+DEEP = b"[" * 200_000 + b"]" * 200_000
+GARBAGE_FAULTS = [
+    b"", b"\xff\xfe\x00", b"not json", b"{", b'{"loss_pct": 5', b"[1, 2]", b"42", b"null", b'"loss_pct"', DEEP,
+    b'{"loss_pct": ' + DEEP + b"}", b'{"loss_pct": 1e999}', b'{"loss_pct": NaN}', b'{"loss_pct": -Infinity}',
+    b'{"loss_pct": 1' + b"0" * 400 + b"}", b'{"loss_pct": 150}', b'{"delay_s": -1}', b'{"loss_pct": "5"}',
+    b'{"loss_pct": [5]}', b'{"delay_s": {"a": 1}}', b'{"estop": 1}', b'{"freeze": "yes"}', b'{"bogus": 1}',
+    b'{"loss_pct": 5, "bogus": 1}', b'{"loss_pct": "' + b"x" * 200_000 + b'"}',
+]
+GARBAGE_CONTROLS = GARBAGE_FAULTS[:11] + [b'{"align": 1}', b'{"align": "true"}', b'{"align": true, "x": 1}',
+                                          b'{"realign": true}', b'{"align": null}']
+
+
+@pytest.mark.slow
+def test_garbage_json_on_every_fault_key_and_the_plant_control_key(tmp_path, closing):
+    bench, base, udp, port = "fuzz-json", 17930, 37020, 43710
+    backplane = BackplaneConfig(bench, base)
+    emulators = EmulatorSet(backplane, ["plant", "iiwa", "crane"], {
+        "iiwa": ["--command-port", str(udp), "--state-port", str(udp + 1), "--profile", "fast",
+                 "--no-command-timeout-s", "60"],
+        "crane": ["--channel", f"udp_multicast:{GROUP}:{port}"]}, log_dir=tmp_path)
+    keys = backplane.keys
+    bp = Backplane(bench, base, **{f"events_{n}": keys.events(n) for n in ("plant", "iiwa", "crane")},
+                   **{f"status_{n}": keys.status(n) for n in ("plant", "iiwa", "crane")},
+                   ee=keys.ee_position, position=keys.trolley_position)
+    closing(bp)
+    try:
+        emulators.start(timeout_s=30.0)
+        time.sleep(0.5)
+        plant_before = bp.fresh_status("status_plant")
+        bp.clear("ee")
+        bp.clear("position")
+        for name in ("plant", "iiwa", "crane"):
+            for payload in GARBAGE_FAULTS:
+                bp.session.put(keys.fault(name), payload)
+        for payload in GARBAGE_CONTROLS:
+            bp.session.put(keys.control("plant"), payload)
+        time.sleep(1.0)
+        assert all(emulators.alive().values()) and all(code is None for code in emulators.exit_codes().values())
+        for name in ("plant", "iiwa", "crane"):
+            events = bp.json(f"events_{name}")
+            rejected = [e for e in events if e["message"].startswith("rejected fault update")]
+            assert len(rejected) == len(GARBAGE_FAULTS), [e["message"][:80] for e in events]
+            assert max(len(e["message"]) for e in rejected) < 500          # the 200 kB value is not echoed
+            assert not any(e["message"] == "faults changed" for e in events)
+            assert bp.fresh_status(f"status_{name}")["faults"] == {}
+        plant = bp.fresh_status("status_plant")
+        assert plant["rejected_controls"] == plant_before["rejected_controls"] + len(GARBAGE_CONTROLS)
+        assert plant["aligns"] == plant_before["aligns"] and plant["divergences"] == 0
+        # nothing moved: the flange and the trolley sat still the whole time
+        ee = np.array([EE_POSITION.unpack(s)[1:] for s in bp.taken("ee")])
+        assert len(ee) > 300 and np.abs(ee - HOME_P).max() < 1e-9
+        trolley = {TROLLEY_POSITION.unpack(s)[1:] for s in bp.taken("position")}
+        assert len(trolley) == 1
+        # and the keys still work: a valid update is applied and confirmed
+        for name in ("plant", "iiwa", "crane"):
+            bp.session.put(keys.fault(name), json.dumps({"force_bias_N": 0.5}))
+        time.sleep(0.5)
+        for name in ("plant", "iiwa", "crane"):
+            assert any(e["message"] == "faults changed" for e in bp.json(f"events_{name}"))
+            assert bp.fresh_status(f"status_{name}")["faults"] == {"force_bias_N": 0.5}
+    finally:
+        emulators.stop()
+
+
+# --- client side: spoofed state, bad frames ----------------------------------------------------------------
+
+HOME_Q = kin.inverse((HOME_P, kin.euler_zyx_to_matrix(*HOME_POSE.abc_rad)))
+
+
+def state_bytes(q, fx_N: float) -> bytes:
+    return iiwa_proto.encode_state(IiwaState(tuple(q), (0.0,) * 7, (0.0,) * 7, (fx_N, 0.0, 0.0, 0.0, 0.0, 0.0)))
+
+
+def test_iiwa_client_takes_state_only_from_the_robot_address_at_rate(closing):
+    """Two spoofers (127.0.0.2, .3) interleave well-formed states with the robot's at ~1 kHz; the robot
+    also sends malformed ones.  Exactly the robot's valid states arrive, in order; the rest is counted."""
+    udp = 37100
+    robot = udp_socket(("127.0.0.1", udp))
+    spoofers = [udp_socket(("127.0.0.2", udp + 2)), udp_socket(("127.0.0.3", udp + 3))]
+    client = IiwaClient(robot=("127.0.0.1", udp), bind=("127.0.0.1", udp + 1))
+    for thing in (robot, *spoofers, client):
+        closing(thing)
+    to_client = ("127.0.0.1", udp + 1)
+    impostor_q = np.zeros(7)
+    for spoofer in spoofers:                              # the spoofers talk first
+        for _ in range(25):
+            spoofer.sendto(state_bytes(impostor_q, -500.0), to_client)
+    time.sleep(0.05)
+    assert client.poll() == [] and client.start_pose is None and client.latest is None
+
+    received, n = [], 300
+    for i in range(n):
+        for spoofer in spoofers:
+            spoofer.sendto(state_bytes(impostor_q, -500.0), to_client)
+        robot.sendto(state_bytes(HOME_Q, -float(i)), to_client)         # fx marks the order
+        if i % 3 == 0:
+            robot.sendto(state_bytes(HOME_Q, 0.0)[:215], to_client)     # malformed, right address
+        if i % 10 == 9:
+            received += client.poll()
+            time.sleep(0.001)
+    time.sleep(0.05)
+    received += client.poll()
+    assert [r.state.wrench[0] for r in received] == [-float(i) for i in range(n)]
+    assert all(r.source == ("127.0.0.1", udp) for r in received)
+    assert client.counters() == {"received": n, "rejected_wrong_source": 50 + 2 * n,
+                                 "rejected_malformed": n // 3, "sent": 0}
+    assert client.measured_position_m() == pytest.approx(HOME_POSE.position_m, abs=1e-9)
+    assert client.start_pose.as_tuple()[:3] == pytest.approx(HOME_POSE.as_tuple()[:3], abs=1e-6)
+    assert client.measured_force_N() == pytest.approx(n - 1.0)
+
+
+def test_crane_client_bad_frames_never_update_the_latest_status_or_position(closing):
+    """Seeded mutations (bit flips: bad CRC) and replays (repeated and older counters: stale) of status
+    and position frames, interleaved with valid ones: only the valid ones are ever latest."""
+    channel = "fuzz-crane-client"
+    client = CraneClient(f"virtual:{channel}")
+    peer = can.Bus(interface="virtual", channel=channel)
+    closing(client)
+    closing(peer)
+    rng = random.Random(31)
+
+    def status(counter: int, state: CraneState) -> bytes:
+        return crane_proto.encode_status(crane_proto.CraneStatus(state, FaultBits.NONE, LimitBits.NONE, 0, 0,
+                                                                 True, counter))
+
+    def bt(counter: int, trolley_mm: float) -> bytes:
+        return crane_proto.encode_feedback(crane_proto.CranePosition(0.0, trolley_mm, 1500.0, counter))[0][1]
+
+    def h(counter: int) -> bytes:
+        return crane_proto.encode_feedback(crane_proto.CranePosition(0.0, 0.0, 1500.0, counter))[1][1]
+
+    def send(can_id: int, data: bytes) -> None:
+        peer.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+
+    def flipped(data: bytes) -> bytes:
+        out = bytearray(data)
+        for bit in rng.sample(range(64), rng.randint(1, 2)):       # CRC-8 catches every 1- and 2-bit error
+            out[bit // 8] ^= 1 << (bit % 8)
+        return bytes(out)
+
+    expected = {"crc": 0, "stale": 0}
+    history: list[tuple[int, bytes]] = []          # every valid frame sent: the replay material
+    for cycle in range(200):
+        c = cycle % 16
+        good = [(crane_proto.STATUS_ID, status(c, CraneState.READY if cycle % 2 else CraneState.REMOTE_ACTIVE)),
+                (crane_proto.POSITION_BT_ID, bt(c, 100.0 + cycle)), (crane_proto.POSITION_H_ID, h(c))]
+        for can_id, data in good:
+            send(can_id, data)
+        history += good
+        bad = [(can_id, flipped(data)) for can_id, data in good]                       # corrupted copies
+        bad += [good[rng.randrange(3)]]                                                  # a repeat: stale
+        old = [f for f in history[-45:-3] if not crane_proto.counter_advanced(c, f[1][6] >> 4)]   # older
+        if old:
+            bad.append(rng.choice(old))
+        for can_id, data in bad:
+            send(can_id, data)
+            try:
+                crane_proto.decode_status(data) if can_id == crane_proto.STATUS_ID else \
+                    crane_proto.decode_feedback(can_id, data)
+                expected["stale"] += 1
+            except crane_proto.CraneFrameError:
+                expected["crc"] += 1
+        frames = client.poll()
+        assert [f.error for f in frames[:3]] == [None, None, None]
+        assert all(f.error in ("crc", "stale") for f in frames[3:])
+        assert client.latest_status == crane_proto.decode_status(good[0][1])
+        assert client.latest_status_ns == frames[0].stamp_ns
+        assert client.latest_position.trolley_mm == pytest.approx(100.0 + cycle)
+        assert client.latest_position.counter == c
+    counters = client.counters
+    assert (counters["rx_crc"], counters["rx_stale"]) == (expected["crc"], expected["stale"])
+    assert counters["rx_status"] == 200 and counters["rx_position"] == 400
+    assert expected["crc"] >= 600 and expected["stale"] >= 200

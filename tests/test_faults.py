@@ -1,0 +1,804 @@
+"""The fault-injection suite (issue 5; SPEC 5 "Fault injection" and SPEC 9): every emulator fault, one short
+trial each, through ``rcbench trials`` exactly as a user runs it, judged from the recording alone.
+
+Run alone with ``pytest -m faults``.  Each test asserts the outcome the protocols and the physics predict
+(the numbers below come from the short suite, tests/data/short_suite.toml, and the device settings):
+
+* **UDP loss** (iiwa, both directions).  The stock robot application sends state every 36 ms (+ up to a
+  1 ms tick); the supervisor's state timeout is 25 x 4 ms = 100 ms.  One lost state datagram leaves a
+  74 ms gap (ZOH, the loop goes on); two in a row leave 111 ms > 100 ms: the supervisor stops on STATE_LOST
+  within one control period of the timeout.  So the outcome is decided by the drop pattern, which the
+  recording holds (the emulator's ``wire_tx`` verdicts): completes iff no two consecutive state datagrams
+  were lost.  Over the ~200 supervised datagrams of a run that is P(stop) ~ 2 % at 1 % loss, ~ 40 % at 5 %,
+  > 99 % at 20 %.  The 10 s robot watchdog never comes near.  The measured loss of both directions must
+  match the injected rate (binomial bounds), and the harness must receive exactly the datagrams the
+  emulator did not drop.
+* **Delay + jitter** (5 ms + U(0, 5 ms)): completes; the one-way UDP latency the analysis measures shows
+  the fault (p50 ~ 7.5 ms, min >= 5 ms, max <= 10 ms), so the udp latency criterion fails, by design.
+* **Duplication 20 %**: completes; ~20 % of the state datagrams reach the harness twice and ~20 % of the
+  commands reach the robot twice (both visible in the recording); a duplicate is harmless (same pose,
+  same state).
+* **CAN loss 2 %**: the PLC watchdog trips after 3 command periods (30 ms) without a valid command; the
+  harness sends every 8 ms (round(10 ms / 4 ms) = 2 cycles), so it takes 3 consecutive lost commands
+  (32 ms): P ~ 1 % per run at 2 %.  Completes iff no 3-in-a-row loss; the measured loss matches.
+* **CAN loss 30 % from the start**: the watchdog trips before the first trial; the supervisor stops the
+  move to the start pose naming WATCHDOG (or, rarely, the status loss) and no trial is started.
+* **CAN link cut live** (100 %, both directions): the PLC latches its watchdog ~30 ms after the last
+  command it got (its own event log says so) and its status frames are lost too, so the harness stops on
+  CRANE_STATUS_LOST 100 ms after the last status it received.
+* **Force noise 2 N**: the admittances low-pass the force (design model: 2 N of ZOH noise at the 36 ms
+  state rate moves the crane command by ~0.4 mm/s rms, the robot by ~0.2 mm/s, against a 9 mm/s tracking
+  limit), so the trial completes and passes every criterion; the noise is visible in F.
+* **Force bias +5 N**: the scheme has no position reference: it drives the *measured* force to zero, i.e.
+  the true force to -5 N, which a pushing contact cannot give, so robot and payload separate at the end
+  while the crane keeps moving at ~F/K_c.  The design model with the bias and a unilateral contact
+  predicts a final gap of -12 mm (+13 mm without bias: a shift of ~ -b/K_e = -25 mm), v_ac = 3.8 mm/s at
+  the end of the rest with no true force, and F = +5 N with no contact at the end.
+* **Force spikes 150 N** (live, 5 Hz): the first spike the harness reads exceeds the 120 N force limit;
+  the supervisor stops in that very cycle, the robot holds its pose, the crane is zeroed then disabled.
+* **Crane e-stop** (live): the status reports ESTOP within one status period (20 ms); the supervisor stops
+  on CRANE_FAULT naming ESTOP; crane commanded to zero, then disabled.
+* **Emulator killed** (SIGKILL, iiwa / crane): stopped within 0.5 s of the kill, naming the emulator's
+  liveliness or the lost state / status stream.
+* **Recorder writer killed** (SIGKILL): the control loop does not depend on it, so the trial completes;
+  the file lacks its summary but is readable up to its last flush (<= 1 s before the kill, SPEC 7).
+
+Every test also checks that no data before the fault was lost: the /control/cycle records are contiguous
+(a gap in the cycle counter only where the loop was woken late) and the recorder dropped nothing.
+
+This VM stalls processes now and then (and other benches share its 2 cores).  The harness re-runs a trial
+after a stall of its own loop (``short#2``: the last attempt is judged); a stall of an *emulator* can cost
+a stock-profile state stream its 100 ms budget just like a lost datagram (after one lost datagram only
+26 ms of slack remain).  A run whose check fails after a platform stall of >= 20 ms (an emulator's 1 kHz
+backplane publications paused, or the control loop was off the CPU) is run again, at most twice, and
+says so on stderr; a check that fails without one fails at once.
+
+Ports of these tests: Zenoh 17600-17790 (step 10), UDP 35000-35999, CAN multicast 43500-43599; benches flt-*.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from rcbench.controllers.simulation import simulate_scheme
+from rcbench.harness.analysis import Recording, load_recording, match_latency_ns, platform_stalls
+from rcbench.harness.recording_schema import OVERRUN_LATE_WAKE
+from rcbench.harness.suite import load_suite
+from rcbench.harness.supervisor import StopCode
+from rcbench.protocols import crane as crane_proto
+
+SHORT_SUITE = Path(__file__).parent / "data" / "short_suite.toml"
+pytestmark = [pytest.mark.faults, pytest.mark.slow]
+
+SUITE = load_suite(SHORT_SUITE)
+TRIAL = SUITE.trial("short")
+PERIOD_NS = int(SUITE.period_s * 1e9)
+STATE_TIMEOUT_NS = int(SUITE.supervisor.state_timeout_periods * SUITE.period_s * 1e9)     # 100 ms
+CRANE_STATUS_TIMEOUT_NS = int(SUITE.supervisor.crane_status_timeout_s * 1e9)             # 100 ms
+STATUS_PERIOD_NS = int(crane_proto.STATUS_PERIOD_S * 1e9)                                # 20 ms
+#: scheduling grace on top of a control period for "the supervisor reacts in the next cycle"
+REACTION_GRACE_NS = 3_000_000
+#: a pause this long of an emulator's 1 kHz publications or of the control loop is a platform stall, not
+#: the fault under test (a stock state stream has 100 - 74 = 26 ms of slack after one lost datagram)
+PLATFORM_STALL_NS = 20_000_000
+STALL_RERUNS = 2
+#: control criteria: what a wire fault that the scheme rides through must leave intact
+CONTROL_CRITERIA = ("velocity_error_rms_mps", "peak_force_N", "force_error_rms_N", "final_gap_m",
+                    "watchdog_trips", "contact_losses", "supervisor_stops")
+
+
+# --- running a trial ------------------------------------------------------------------------------
+
+@dataclass
+class Slot:
+    """Ports and bench name of one test (never shared with another test)."""
+
+    index: int
+    name: str
+
+    def __post_init__(self) -> None:
+        assert 0 <= self.index < 20, "Zenoh 17600-17790 in steps of 10"
+
+    @property
+    def bench(self) -> str:
+        return f"flt-{self.name}"
+
+    @property
+    def base_port(self) -> int:
+        return 17600 + 10 * self.index
+
+    @property
+    def udp_base(self) -> int:
+        return 35000 + 10 * self.index
+
+    @property
+    def can_channel(self) -> str:
+        return f"udp_multicast:239.74.163.2:{43500 + self.index}"
+
+
+@dataclass
+class Run:
+    out: Path
+    slot: Slot
+    returncode: int
+    stderr: str
+    marks: dict = field(default_factory=dict)     # what the test did during the run (e.g. kill time, ns)
+
+    @property
+    def mcap(self) -> Path:
+        return self.out / "trials.mcap"
+
+    @cached_property
+    def rec(self) -> Recording:
+        return load_recording(self.mcap, topics=None)
+
+    @cached_property
+    def analysis(self) -> dict:
+        """``rcbench analyze --json``: the verdicts from the file alone, as a user gets them."""
+        done = subprocess.run([sys.executable, "-m", "rcbench", "analyze", str(self.mcap), "--json", "--no-report"],
+                              capture_output=True, text=True, timeout=120)
+        assert done.returncode in (0, 1), done.stderr[-2000:]
+        return json.loads(done.stdout)
+
+    def trial(self) -> dict:
+        """The analysis of the last attempt of the trial (a stall re-run is ``short#2``)."""
+        attempts = [t for t in self.analysis["trials"] if t["name"].partition("#")[0] == TRIAL.name]
+        assert attempts, self.analysis
+        return attempts[-1]
+
+    def criteria(self) -> dict[str, dict]:
+        return {c["name"]: c for c in self.trial()["criteria"]}
+
+    def segment(self) -> tuple[int, int | None, dict]:
+        """(start ns, end ns or None, outcome) of the last attempt, from the /trial records."""
+        records = sorted(self.rec.trial_records(), key=lambda r: r["t_ns"])
+        starts = [r for r in records if r["kind"] == "start"]
+        assert starts, "no trial started"
+        start = starts[-1]
+        end = next((r for r in records if r["kind"] == "end" and r["t_ns"] >= start["t_ns"]), None)
+        return start["t_ns"], (end["t_ns"] if end else None), (end["outcome"] if end else {})
+
+    def stops(self) -> np.ndarray:
+        """Every supervisor stop: the cycle records with a stop code (a phase ends in its stop cycle)."""
+        cyc = self.rec.array("/control/cycle")
+        return cyc[cyc["supervisor"] != 0]
+
+    def diagnostics(self) -> str:
+        return f"run {self.out} exit {self.returncode}; stderr tail:\n{self.stderr[-2500:]}"
+
+
+def _trials_command(out: Path, slot: Slot, extra: tuple[str, ...], suite: Path) -> list[str]:
+    return [sys.executable, "-m", "rcbench", "trials", "--suite", str(suite), "--out", str(out),
+            "--bench", slot.bench, "--base-port", str(slot.base_port), "--command-port", str(slot.udp_base + 2),
+            "--state-port", str(slot.udp_base + 8), "--can-channel", slot.can_channel, *extra]
+
+
+def run_trials(out: Path, slot: Slot, *extra: str, suite: Path = SHORT_SUITE,
+               during: Callable[[subprocess.Popen, Slot, Path], dict] | None = None) -> Run:
+    """One ``rcbench trials`` run; ``during(proc, slot, mcap)`` acts once the trial has started."""
+    out.mkdir(parents=True, exist_ok=True)
+    log = out.parent / f"{out.name}.stderr"
+    marks: dict = {}
+    with open(log, "w") as err:
+        proc = subprocess.Popen(_trials_command(out, slot, extra, suite), stdout=err, stderr=subprocess.STDOUT,
+                                text=True)
+        try:
+            if during is not None:
+                if _wait_for_trial_start(out / "trials.mcap", proc, timeout_s=60):
+                    marks = during(proc, slot, out / "trials.mcap") or {}
+            proc.wait(timeout=180)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return Run(out, slot, proc.returncode, log.read_text(), marks)
+
+
+def run_checked(tmp_path: Path, slot: Slot, check: Callable[[Run], None], *extra: str, **kwargs) -> Run:
+    """Run and check; run again (at most STALL_RERUNS times) only if the check failed while an emulator
+    was stalled by the platform (see the module docstring)."""
+    for attempt in range(1, STALL_RERUNS + 2):
+        run = run_trials(tmp_path / f"run{attempt}", slot, *extra, **kwargs)
+        try:
+            check(run)
+            return run
+        except AssertionError:
+            stall_ns = platform_stall_ns(run)
+            if stall_ns < PLATFORM_STALL_NS or attempt > STALL_RERUNS:
+                raise
+            print(f"[{slot.bench}] check failed after a {stall_ns / 1e6:.0f} ms platform stall: running again",
+                  file=sys.stderr)
+    raise AssertionError("unreachable")
+
+
+def _wait_for_trial_start(path: Path, proc: subprocess.Popen, timeout_s: float) -> bool:
+    """True once the recording holds a trial start record; False if the run ended without one."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists():
+            try:        # the file is still being written: a chunk lands at least every 0.5 s
+                if any(r.get("kind") == "start" for r in load_recording(path, topics=("/trial",)).trial_records()):
+                    return True
+            except Exception:       # noqa: BLE001 - not even a header yet: try again
+                pass
+        if proc.poll() is not None:
+            return False
+        time.sleep(0.1)
+    raise TimeoutError(f"no trial started in {path} within {timeout_s} s")
+
+
+def live_fault(slot: Slot, emulator: str, *settings: str) -> int:
+    """``rcbench fault`` on the running bench; returns the monotonic time (ns) just before it was run."""
+    t_ns = time.monotonic_ns()
+    done = subprocess.run([sys.executable, "-m", "rcbench", "fault", emulator, *settings, "--bench", slot.bench,
+                           "--base-port", str(slot.base_port)], capture_output=True, text=True, timeout=30)
+    assert done.returncode == 0, done.stderr
+    return t_ns
+
+
+def child_pid(parent_pid: int, *argv_words: str) -> int:
+    """The pid of the child of ``parent_pid`` whose argv contains every one of ``argv_words``."""
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            argv = (entry / "cmdline").read_bytes().decode(errors="replace").split("\0")
+        except OSError:
+            continue
+        ppid = int(stat.rpartition(")")[2].split()[1])
+        if ppid == parent_pid and all(word in argv for word in argv_words):
+            return int(entry.name)
+    raise LookupError(f"no child of {parent_pid} with {argv_words} in its argv")
+
+
+def kill_child(*argv_words: str, settle_s: float = 1.0):
+    """A ``during`` action: wait ``settle_s`` into the trial, then SIGKILL our own child process."""
+    def during(proc: subprocess.Popen, slot: Slot, mcap: Path) -> dict:
+        time.sleep(settle_s)
+        pid = child_pid(proc.pid, *argv_words)
+        t_ns = time.monotonic_ns()
+        os.kill(pid, signal.SIGKILL)
+        return {"kill_ns": t_ns, "pid": pid}
+    return during
+
+
+# --- reading the recording ------------------------------------------------------------------------
+
+def wire_frames(path: Path, topic: str) -> list[tuple[int, int, bytes]]:
+    """(t_ns, ident, data) of a /wire/* topic, with the plain mcap reader."""
+    out = []
+    with open(path, "rb") as f:
+        for _s, _c, m in make_reader(f).iter_messages(topics=[topic]):
+            t_ns, ident = struct.unpack_from("<qI", m.data, 0)
+            (n,) = struct.unpack_from("<I", m.data, 20)
+            out.append((t_ns, ident, bytes(m.data[24:24 + n])))
+    return out
+
+
+def platform_stall_ns(run: Run) -> int:
+    """The longest platform stall while the harness was cycling (and in the state timeout before its first
+    cycle): a pause of any emulator's 1 kHz publications, or of the control loop (late wake-up or time
+    off the CPU, as the analysis counts them)."""
+    try:
+        rec = run.rec
+    except Exception:           # noqa: BLE001 - no readable file: nothing to blame on the platform
+        return 0
+    cyc_t = rec.array("/control/cycle")["t_ns"]
+    if len(cyc_t) == 0:
+        return 0
+    worst = 0
+    for topic in ("/emulator/iiwa/ee_position", "/emulator/crane/trolley_position", "/plant/contact_force"):
+        t = rec.array(topic)["t_ns"]
+        t = t[(t >= cyc_t[0] - STATE_TIMEOUT_NS) & (t <= cyc_t[-1])]
+        if len(t) > 1:
+            worst = max(worst, int(np.max(np.diff(t))))
+    return max(worst, int(platform_stalls(rec.array("/control/timing"))["max_ms"] * 1e6))
+
+
+def assert_no_data_lost(run: Run, truncated: bool = False) -> None:
+    """The control records are contiguous from the first cycle on; the recorder dropped nothing."""
+    rec = run.rec
+    assert rec.truncated is truncated, rec.warnings
+    cyc, tim = rec.array("/control/cycle"), rec.array("/control/timing")
+    assert len(cyc) > 100
+    n = min(len(cyc), len(tim))
+    assert len(cyc) - n <= 1 and len(tim) - n <= 1 and (truncated or len(cyc) == len(tim))
+    assert cyc["cycle"][0] == 0
+    assert np.array_equal(cyc["cycle"][:n], tim["cycle"][:n]), "one timing record per cycle record"
+    step = np.diff(cyc["cycle"][:n])
+    assert np.all(step >= 1)
+    skipped = np.flatnonzero(step > 1)          # only where deadlines were skipped after a late wake-up
+    assert np.all(tim["overrun"][skipped] & OVERRUN_LATE_WAKE), skipped
+    if not truncated:
+        assert rec.metadata["recorder_stats"]["frames_dropped"] == "0"
+
+
+def binomial_bound(p: float, n: int) -> float:
+    """|measured - p| allowed for n Bernoulli(p) draws: 4 sigma plus one count."""
+    return 4.0 * math.sqrt(p * (1.0 - p) / n) + 1.0 / n
+
+
+def runs_of_true(flags: np.ndarray) -> list[tuple[int, int]]:
+    """(first index, length) of every run of True."""
+    f = np.concatenate(([0], flags.astype(np.int8), [0]))
+    starts = np.flatnonzero(np.diff(f) == 1)
+    ends = np.flatnonzero(np.diff(f) == -1)
+    return [(int(a), int(b - a)) for a, b in zip(starts, ends)]
+
+
+def assert_crane_zeroed_then_disabled(run: Run, stop_ns: int) -> float:
+    """SPEC 9: from the stop on, the crane is commanded to zero, then disabled (the CAN commands sent after
+    the stop cycle, which itself sends nothing).  Returns the time from the stop to the disable (ms)."""
+    after = [(t, crane_proto.decode_command(d)) for t, ident, d in wire_frames(run.mcap, "/wire/can/tx")
+             if ident == crane_proto.COMMAND_ID and t >= stop_ns]
+    disabled = next(i for i, (_t, c) in enumerate(after) if not c.enable)
+    assert disabled >= 1, "commanded to zero before being disabled"
+    assert all(c.refs == (0, 0, 0) for _t, c in after[:disabled + 1]), after[:disabled + 1]
+    return (after[disabled][0] - stop_ns) / 1e6
+
+
+def trial_cycles(run: Run) -> np.ndarray:
+    start, end, _ = run.segment()
+    cyc = run.rec.array("/control/cycle")
+    sel = cyc["t_ns"] >= start
+    if end is not None:
+        sel &= cyc["t_ns"] <= end
+    return cyc[sel]
+
+
+def assert_completed_within_control_limits(run: Run) -> None:
+    trial = run.trial()
+    assert trial["complete"] and trial["stop_reason"] is None, (trial["stop_reason"], run.diagnostics())
+    crit = run.criteria()
+    failed = {name: crit[name]["measured"] for name in CONTROL_CRITERIA if crit[name]["passed"] is False}
+    assert not failed, f"control criteria failed: {failed}"
+
+
+# --- UDP (iiwa) -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("loss_pct, slot_index", [(1.0, 0), (5.0, 1), (20.0, 2)])
+def test_udp_loss_stops_exactly_when_two_state_datagrams_in_a_row_are_lost(tmp_path, loss_pct, slot_index):
+    p = loss_pct / 100.0
+
+    def check(run: Run) -> None:
+        rec = run.rec
+        assert_no_data_lost(run)
+        cyc = rec.array("/control/cycle")
+        tim = rec.array("/control/timing")
+        # state direction: the emulator's verdicts (1 = dropped by the fault) vs what the harness received
+        tx = rec.array("/emulator/iiwa/wire_tx")
+        rx = rec.array("/wire/udp/rx")
+        dropped = tx["verdict"] == 1
+        got = np.isin(tx["digest"], rx["digest"])
+        first, last = np.flatnonzero(got)[[0, -1]]
+        window = slice(first, last + 1)
+        assert np.array_equal(got[window], ~dropped[window]), "the harness gets exactly what was not dropped"
+        assert abs(dropped.mean() - p) <= binomial_bound(p, len(tx)), (dropped.mean(), len(tx))
+        # command direction: every (distinct) pose sent in the supervised phases vs the robot's receive log
+        udp_tx = rec.array("/wire/udp/tx")
+        sel = (udp_tx["t_ns"] >= cyc["t_ns"][0]) & (udp_tx["t_ns"] <= cyc["t_ns"][-1] - 20_000_000)
+        digests, counts = np.unique(udp_tx["digest"][sel], return_counts=True)
+        distinct = digests[counts == 1]
+        lost = ~np.isin(distinct, rec.array("/emulator/iiwa/wire_rx")["digest"])
+        assert len(distinct) > 50
+        assert abs(lost.mean() - p) <= binomial_bound(p, len(distinct)), (lost.mean(), len(distinct))
+        run.marks.update(state_loss=float(dropped.mean()), n_states=len(tx), command_loss=float(lost.mean()),
+                         n_commands=len(distinct))
+
+        # the outcome follows from the drop pattern: >= 2 lost states in a row leave > 100 ms without one
+        rx_t = dict(zip(rx["digest"].tolist(), rx["t_ns"].tolist()))
+        cyc_t = cyc["t_ns"]
+        must_stop_by = []           # the latest time the supervisor must have stopped, per double drop
+        for i, n in runs_of_true(dropped):
+            if n < 2 or i == 0 or i + n >= len(tx) or not got[i - 1] or not got[i + n]:
+                continue
+            t_before, t_after = rx_t[int(tx["digest"][i - 1])], rx_t[int(tx["digest"][i + n])]
+            k = int(np.searchsorted(cyc_t, t_before + STATE_TIMEOUT_NS + PERIOD_NS))
+            if k < len(cyc_t) and cyc_t[k] < t_after:       # a cycle ran while the state was too old
+                must_stop_by.append(int(cyc_t[k]) + REACTION_GRACE_NS)
+        stops = run.stops()
+        assert all(s["supervisor"] == StopCode.STATE_LOST for s in stops), stops["supervisor"]
+        late = {int(c) for c in tim["cycle"][(tim["overrun"] & OVERRUN_LATE_WAKE) != 0]}
+        for s in stops:
+            age_ns = s["state_age_s"] * 1e9
+            assert age_ns > STATE_TIMEOUT_NS
+            if int(s["cycle"]) not in late:          # stopped within one control period of the timeout
+                assert age_ns <= STATE_TIMEOUT_NS + PERIOD_NS + REACTION_GRACE_NS, age_ns / 1e6
+            before = rx["t_ns"][rx["t_ns"] < s["t_ns"]][-1]
+            in_gap = (tx["t_ns"] > before - 2_000_000) & (tx["t_ns"] < s["t_ns"])
+            assert dropped[in_gap].sum() >= 2, "a stop without two lost datagrams (platform stall?)"
+        ran = cyc["supervisor"] == 0
+        assert np.all(cyc["state_age_s"][ran] * 1e9 <= STATE_TIMEOUT_NS), "a cycle ran on state older than 100 ms"
+        if not must_stop_by:
+            assert len(stops) == 0
+            assert_completed_within_control_limits(run)
+        else:
+            assert len(stops) >= 1 and stops["t_ns"][0] <= must_stop_by[0], "a 111 ms state gap but no stop"
+            run.marks["stop_state_age_ms"] = round(float(stops["state_age_s"][0] * 1e3), 1)
+            trial = run.trial()
+            assert trial["stop_reason"] is None or "no robot state" in trial["stop_reason"]
+        if loss_pct >= 20.0:
+            # P(no two in a row among the ~200 supervised datagrams) = (1 - 0.032)^200 < 0.2 %
+            assert must_stop_by and len(stops) >= 1
+
+    run = run_checked(tmp_path, Slot(slot_index, f"loss{int(loss_pct)}"), check,
+                      "--emulator-arg", f"iiwa=--loss-pct={loss_pct:g}")
+    print(f"UDP loss {loss_pct:g} %: {run.marks}; stops {run.stops()['supervisor'].tolist()}")
+
+
+def test_udp_delay_and_jitter_complete_and_the_latency_measurement_shows_them(tmp_path):
+    delay_s, jitter_s = 0.005, 0.005
+
+    def check(run: Run) -> None:
+        assert_no_data_lost(run)
+        assert_completed_within_control_limits(run)
+        rec = run.rec
+        start, end, _ = run.segment()
+        udp_tx, iiwa_rx = rec.array("/wire/udp/tx"), rec.array("/emulator/iiwa/wire_rx")
+        lat = match_latency_ns(udp_tx["t_ns"], udp_tx["digest"], iiwa_rx["t_ns"], iiwa_rx["digest"], 100_000_000)
+        in_trial = (udp_tx["t_ns"] >= start) & (udp_tx["t_ns"] <= end)
+        digests, counts = np.unique(udp_tx["digest"], return_counts=True)
+        distinct = np.isin(udp_tx["digest"], digests[counts == 1])     # a held pose repeats its payload
+        lat_ms = lat[in_trial & distinct & (lat >= 0)] / 1e6
+        assert len(lat_ms) > 0.95 * (in_trial & distinct).sum() > 1000
+        q = np.percentile(lat_ms, [0, 25, 50, 75, 100])
+        # uniform on [delay, delay + jitter] plus the loopback's ~0.05 ms
+        assert q[0] >= delay_s * 1e3 - 0.05, q
+        assert abs(q[2] - (delay_s + jitter_s / 2) * 1e3) <= 0.4, q
+        assert abs(q[1] - (delay_s + jitter_s / 4) * 1e3) <= 0.4 and abs(q[3] - (delay_s + 0.75 * jitter_s) * 1e3) <= 0.4, q
+        assert q[4] <= (delay_s + jitter_s) * 1e3 + 1.0, q
+        crit = run.criteria()["udp_latency_p99_ms"]
+        assert crit["passed"] is False and crit["measured"] >= (delay_s + 0.9 * jitter_s) * 1e3
+        # the state direction too: emulator send stamp -> harness kernel receive stamp
+        tx, rx = rec.array("/emulator/iiwa/wire_tx"), rec.array("/wire/udp/rx")
+        s_lat = match_latency_ns(tx["t_ns"], tx["digest"], rx["t_ns"], rx["digest"], 100_000_000)
+        s_ms = s_lat[s_lat >= 0] / 1e6
+        assert len(s_ms) > 100 and np.min(s_ms) >= delay_s * 1e3 - 0.05
+        assert (delay_s + jitter_s / 2) * 1e3 - 0.6 <= np.median(s_ms) <= (delay_s + jitter_s / 2) * 1e3 + 2.5
+        run.marks.update(command_latency_ms=dict(zip(("min", "p25", "p50", "p75", "max"), np.round(q, 3).tolist())),
+                         state_latency_p50_ms=round(float(np.median(s_ms)), 3))
+
+    run = run_checked(tmp_path, Slot(3, "delay"), check, "--emulator-arg", f"iiwa=--delay-s={delay_s}",
+                      "--emulator-arg", f"iiwa=--jitter-s={jitter_s}")
+    print(f"UDP delay {delay_s * 1e3:g} ms + jitter {jitter_s * 1e3:g} ms: {run.marks}")
+
+
+def test_udp_duplication_completes_and_the_duplicates_are_in_the_recording(tmp_path):
+    p = 0.20
+
+    def check(run: Run) -> None:
+        assert_no_data_lost(run)
+        assert_completed_within_control_limits(run)
+        rec = run.rec
+        rx = rec.array("/wire/udp/rx")            # states as the harness received them
+        _, counts = np.unique(rx["digest"], return_counts=True)
+        assert counts.max() == 2
+        state_dup = float(np.mean(counts == 2))
+        assert abs(state_dup - p) <= binomial_bound(p, len(counts)), (state_dup, len(counts))
+        cyc = rec.array("/control/cycle")
+        udp_tx = rec.array("/wire/udp/tx")
+        sel = (udp_tx["t_ns"] >= cyc["t_ns"][0]) & (udp_tx["t_ns"] <= cyc["t_ns"][-1] - 20_000_000)
+        digests, sent = np.unique(udp_tx["digest"][sel], return_counts=True)
+        distinct = digests[sent == 1]
+        got, got_counts = np.unique(rec.array("/emulator/iiwa/wire_rx")["digest"], return_counts=True)
+        times = got_counts[np.searchsorted(got, distinct).clip(0, len(got) - 1)]
+        assert np.all(np.isin(distinct, got)), "duplication alone loses nothing"
+        command_dup = float(np.mean(times == 2))
+        assert abs(command_dup - p) <= binomial_bound(p, len(distinct)), (command_dup, len(distinct))
+        run.marks.update(state_duplicates=round(state_dup, 3), n_states=len(counts),
+                         command_duplicates=round(command_dup, 3), n_commands=len(distinct))
+
+    run = run_checked(tmp_path, Slot(4, "dup"), check, "--emulator-arg", f"iiwa=--duplicate-pct={p * 100:g}")
+    print(f"UDP duplication {p * 100:g} %: {run.marks}")
+
+
+# --- CAN (crane PLC) ------------------------------------------------------------------------------
+
+def _command_losses(run: Run) -> tuple[np.ndarray, np.ndarray]:
+    """(send times, lost?) of every CAN command sent while the harness was cycling."""
+    rec = run.rec
+    cyc = rec.array("/control/cycle")
+    can_tx, crane_rx = rec.array("/wire/can/tx"), rec.array("/emulator/crane/wire_rx")
+    lat = match_latency_ns(can_tx["t_ns"], can_tx["digest"], crane_rx["t_ns"], crane_rx["digest"], 100_000_000)
+    sel = (can_tx["ident"] == crane_proto.COMMAND_ID) & (can_tx["t_ns"] >= cyc["t_ns"][0]) \
+        & (can_tx["t_ns"] <= cyc["t_ns"][-1] - 20_000_000)
+    return can_tx["t_ns"][sel], lat[sel] < 0
+
+
+def _status_frames(run: Run) -> list[tuple[int, crane_proto.CraneStatus]]:
+    return [(t, crane_proto.decode_status(d)) for t, ident, d in wire_frames(run.mcap, "/wire/can/rx")
+            if ident == crane_proto.STATUS_ID]
+
+
+def test_can_loss_completes_unless_three_commands_in_a_row_are_lost(tmp_path):
+    p = 0.02
+
+    def check(run: Run) -> None:
+        assert_no_data_lost(run)
+        t, lost = _command_losses(run)
+        assert len(t) > 500
+        assert abs(lost.mean() - p) <= binomial_bound(p, len(t)), (lost.mean(), len(t))
+        statuses = _status_frames(run)
+        deltas = np.array([crane_proto.counter_delta(a.counter, b.counter)
+                           for (_, a), (_, b) in zip(statuses, statuses[1:])])
+        status_loss = float((deltas - 1).sum() / deltas.sum())
+        assert abs(status_loss - p) <= binomial_bound(p, int(deltas.sum())), (status_loss, deltas.sum())
+        triples = [(i, n) for i, n in runs_of_true(lost) if n >= 3]
+        trial = run.trial()
+        run.marks.update(command_loss=round(float(lost.mean()), 4), n_commands=len(t),
+                         status_loss=round(status_loss, 4), max_lost_in_a_row=max([n for _, n in runs_of_true(lost)] or [0]))
+        if not triples:
+            assert len(run.stops()) == 0
+            assert_completed_within_control_limits(run)
+        else:       # the PLC's watchdog had its 30 ms: the supervisor names the latched fault
+            assert run.stops()["supervisor"][0] == StopCode.CRANE_FAULT
+            assert "WATCHDOG" in (trial["stop_reason"] or "")
+
+    run = run_checked(tmp_path, Slot(5, "canloss"), check, "--emulator-arg", f"crane=--loss-pct={p * 100:g}")
+    print(f"CAN loss {p * 100:g} %: {run.marks}")
+
+
+def test_can_loss_30_pct_trips_the_watchdog_before_any_trial_is_started(tmp_path):
+    def check(run: Run) -> None:
+        assert run.returncode == 1, run.diagnostics()
+        assert_no_data_lost(run)
+        assert not [r for r in run.rec.trial_records() if r["kind"] == "start"], "a trial started after a stop"
+        stops = run.stops()
+        assert len(stops) == 1
+        code = stops["supervisor"][0]
+        assert code in (StopCode.CRANE_FAULT, StopCode.CRANE_STATUS_LOST)
+        events = [e["message"] for e in run.rec.json["/events"]]
+        assert any("move to start: supervisor stop:" in m and ("WATCHDOG" in m or "no crane status" in m)
+                   for m in events), events
+        crane_events = [e["message"] for e in run.rec.json["/emulator/crane/events"]]
+        assert any(m.startswith("fault latched: no valid command") for m in crane_events), crane_events
+        assert "could not reach the start pose" in run.stderr
+        run.marks["stop_to_crane_disabled_ms"] = round(assert_crane_zeroed_then_disabled(run, int(stops["t_ns"][0])), 1)
+        trial = run.trial()
+        assert not trial["passed"] and not trial["complete"]
+        run.marks.update(stop=StopCode(int(code)).name)
+
+    run = run_checked(tmp_path, Slot(6, "can30"), check, "--emulator-arg", "crane=--loss-pct=30")
+    print(f"CAN loss 30 % from the start: {run.marks}")
+
+
+def test_can_link_cut_live_stops_on_the_lost_crane_status_and_the_plc_latches_its_watchdog(tmp_path):
+    def cut(proc, slot, mcap):
+        time.sleep(0.5)
+        return {"fault_ns": live_fault(slot, "crane", "loss_pct=100")}
+
+    def check(run: Run) -> None:
+        assert run.returncode == 1, run.diagnostics()
+        assert_no_data_lost(run)
+        stops = run.stops()
+        assert len(stops) == 1 and stops["supervisor"][0] == StopCode.CRANE_STATUS_LOST
+        stop_ns = int(stops["t_ns"][0])
+        assert "no crane status within 100 ms" in run.trial()["stop_reason"]
+        crane_events = run.rec.json["/emulator/crane/events"]
+        applied = [e for e in crane_events if e["message"].startswith("faults changed")]
+        fault_ns = applied[-1]["timestamp"]["sec"] * 10**9 + applied[-1]["timestamp"]["nsec"]
+        last_status_ns = max(t for t, _ in _status_frames(run) if t < stop_ns)
+        silence_ns = stop_ns - last_status_ns
+        assert CRANE_STATUS_TIMEOUT_NS < silence_ns <= CRANE_STATUS_TIMEOUT_NS + PERIOD_NS + REACTION_GRACE_NS
+        assert 0 < stop_ns - fault_ns < CRANE_STATUS_TIMEOUT_NS + STATUS_PERIOD_NS + PERIOD_NS + 10_000_000
+        trips = [m["message"] for m in crane_events if m["message"].startswith("fault latched: no valid command")]
+        assert trips, "the PLC's own watchdog latched (no valid command for 3 command periods)"
+        since_ms = float(trips[0].split("no valid command for ")[1].split(" ms")[0])
+        assert 30.0 < since_ms < 40.0
+        run.marks["stop_to_crane_disabled_ms"] = round(assert_crane_zeroed_then_disabled(run, int(stops["t_ns"][0])), 1)
+        run.marks.update(fault_to_stop_ms=round((stop_ns - fault_ns) / 1e6, 1),
+                         status_silence_ms=round(silence_ns / 1e6, 1), plc_watchdog_after_ms=since_ms)
+
+    run = run_checked(tmp_path, Slot(7, "cancut"), check, "--stall-retries", "0", during=cut)
+    print(f"CAN link cut: {run.marks}")
+
+
+def test_crane_estop_live_stops_on_the_crane_fault_and_the_crane_is_zeroed_then_disabled(tmp_path):
+    def estop(proc, slot, mcap):
+        time.sleep(0.5)
+        return {"fault_ns": live_fault(slot, "crane", "estop=true")}
+
+    def check(run: Run) -> None:
+        assert run.returncode == 1, run.diagnostics()
+        assert_no_data_lost(run)
+        stops = run.stops()
+        assert len(stops) == 1 and stops["supervisor"][0] == StopCode.CRANE_FAULT
+        assert "ESTOP" in run.trial()["stop_reason"]
+        latched = [e for e in run.rec.json["/emulator/crane/events"] if e["message"].startswith("fault latched: e-stop")]
+        assert latched
+        latch_ns = latched[0]["timestamp"]["sec"] * 10**9 + latched[0]["timestamp"]["nsec"]
+        reaction_ns = int(stops["t_ns"][0]) - latch_ns
+        # the next status frame (<= 20 ms) reports it; the next cycle (<= 4 ms) stops
+        assert 0 < reaction_ns <= STATUS_PERIOD_NS + PERIOD_NS + REACTION_GRACE_NS + 5_000_000, reaction_ns / 1e6
+        assert stops["crane_faults"][0] & crane_proto.FaultBits.ESTOP
+        run.marks["stop_to_crane_disabled_ms"] = round(assert_crane_zeroed_then_disabled(run, int(stops["t_ns"][0])), 1)
+        run.marks.update(estop_to_stop_ms=round(reaction_ns / 1e6, 1))
+
+    run = run_checked(tmp_path, Slot(8, "estop"), check, "--stall-retries", "0", during=estop)
+    print(f"crane e-stop: {run.marks}")
+
+
+# --- force sensor faults (iiwa wrench estimate) ---------------------------------------------------
+
+def _distinct_force_samples(cyc: np.ndarray) -> np.ndarray:
+    """The measured F once per received state (the cycle records hold it as a ZOH)."""
+    F = cyc["force_N"]
+    return F[np.concatenate(([True], np.diff(F) != 0))]
+
+
+def test_force_noise_is_low_passed_by_the_admittances_and_the_trial_passes(tmp_path):
+    noise_N = 2.0
+
+    def check(run: Run) -> None:
+        assert_no_data_lost(run)
+        assert_completed_within_control_limits(run)
+        cyc = trial_cycles(run)
+        F = _distinct_force_samples(cyc)
+        # white-noise std from successive samples (the signal moves < 1 N between two 36 ms states);
+        # the iiwa's own torque-noise estimate adds ~1.3 N in quadrature
+        sigma = float(np.std(np.diff(F)) / math.sqrt(2))
+        assert 0.9 * noise_N <= sigma <= math.hypot(noise_N, 2.0), sigma
+        model = simulate_scheme(SUITE.scheme, TRIAL.trapezoid, dt_s=SUITE.period_s)
+        v_ac_dev = cyc["v_ac_mps"] - np.interp(cyc["trial_time_s"], model.t_s, model.v_ac_mps)
+        rms = float(np.sqrt(np.mean(v_ac_dev ** 2)))
+        assert rms <= 0.002, rms        # design: 0.4 mm/s from the noise (+ ~0.7 mm/s model mismatch)
+        run.marks.update(force_noise_N=round(sigma, 2), v_ac_rms_dev_mps=round(rms, 5),
+                         velocity_error_rms_mps=run.criteria()["velocity_error_rms_mps"]["measured"])
+
+    run = run_checked(tmp_path, Slot(9, "noise"), check, "--emulator-arg", f"iiwa=--force-noise-n={noise_N:g}")
+    print(f"force noise {noise_N:g} N: {run.marks}")
+
+
+class _BiasedPushContact:
+    """Design-model plant: a pushing (unilateral) contact read through a force sensor with a bias."""
+
+    def __init__(self, K_e: float, bias_N: float) -> None:
+        self.K_e, self.bias_N = K_e, bias_N
+
+    def step(self, dt_s: float, ee_x_m: float, trolley_x_m: float) -> float:
+        return max(0.0, self.K_e * (ee_x_m - trolley_x_m)) + self.bias_N
+
+
+def test_force_bias_makes_robot_and_crane_drift_apart_as_the_design_model_predicts(tmp_path):
+    bias_N = 5.0
+    plain = simulate_scheme(SUITE.scheme, TRIAL.trapezoid, dt_s=SUITE.period_s, plant=_BiasedPushContact(SUITE.scheme.K_e, 0.0))
+    biased = simulate_scheme(SUITE.scheme, TRIAL.trapezoid, dt_s=SUITE.period_s,
+                             plant=_BiasedPushContact(SUITE.scheme.K_e, bias_N))
+    tail_s = 0.2
+    model_gap = {name: float(np.mean((m.x_r_m - m.x_c_m)[m.t_s >= m.t_s[-1] - tail_s]))
+                 for name, m in (("plain", plain), ("biased", biased))}
+    rest_s = TRIAL.trapezoid.rest_s
+    model_v_ac_rest = float(np.interp(rest_s, biased.t_s, biased.v_ac_mps))
+    assert model_gap["biased"] - model_gap["plain"] < -0.8 * bias_N / SUITE.scheme.K_e     # ~ -b/K_e = -25 mm
+
+    def check(run: Run) -> None:
+        assert_no_data_lost(run)
+        trial = run.trial()
+        assert trial["complete"] and trial["stop_reason"] is None, run.diagnostics()
+        rec = run.rec
+        cyc = trial_cycles(run)
+        tt = cyc["trial_time_s"]
+        start, end, _ = run.segment()
+        true_F = rec.array("/plant/contact_force")
+        rest = tt < rest_s
+        # at rest before the motion: the harness reads the bias, the plant has no force
+        true_rest = true_F["fx_N"][(true_F["t_ns"] >= start) & (true_F["t_ns"] < start + int(rest_s * 1e9))]
+        assert abs(float(np.mean(cyc["force_N"][rest])) - bias_N) <= 1.5
+        assert float(np.max(np.abs(true_rest))) < 1.0
+        # ... and the crane is sent after it: v_ac = F/(M_c s^2 + B_c s + K_c), 3.8 mm/s after 0.5 s
+        v_ac_rest = float(np.mean(cyc["v_ac_mps"][(tt > rest_s - 0.05) & (tt <= rest_s)]))
+        assert abs(v_ac_rest - model_v_ac_rest) <= 0.0015, (v_ac_rest, model_v_ac_rest)
+        # the final gap (relative to the gap at rest): the biased model's, not the plain one's
+        gap = cyc["x_r_m"] - cyc["x_c_m"]
+        final = float(np.mean(gap[tt >= tt[-1] - tail_s]) - np.mean(gap[rest]))
+        assert abs(final - model_gap["biased"]) <= 0.006, (final, model_gap)
+        assert final - model_gap["plain"] < -0.6 * bias_N / SUITE.scheme.K_e
+        # at the end the contact is gone: the harness still reads ~ +5 N, the crane still runs at ~F/K_c
+        true_end = true_F["fx_N"][(true_F["t_ns"] >= end - int(tail_s * 1e9)) & (true_F["t_ns"] <= end)]
+        assert float(np.max(true_end)) < 0.5, "contact lost"
+        end_sel = tt >= tt[-1] - 0.5
+        assert abs(float(np.mean(cyc["force_N"][end_sel])) - bias_N) <= 1.5
+        assert float(np.mean(cyc["v_ac_mps"][end_sel])) > 0.6 * bias_N / SUITE.crane.K
+        run.marks.update(final_gap_mm=round(final * 1e3, 1), model_biased_mm=round(model_gap["biased"] * 1e3, 1),
+                         model_plain_mm=round(model_gap["plain"] * 1e3, 1), v_ac_end_of_rest_mps=round(v_ac_rest, 5),
+                         model_v_ac_end_of_rest_mps=round(model_v_ac_rest, 5))
+
+    run = run_checked(tmp_path, Slot(10, "bias"), check, "--emulator-arg", f"iiwa=--force-bias-n={bias_N:g}")
+    print(f"force bias {bias_N:g} N: {run.marks}")
+
+
+def test_force_spikes_trip_the_force_limit_in_the_cycle_that_reads_them(tmp_path):
+    def spikes(proc, slot, mcap):
+        time.sleep(0.5)
+        return {"fault_ns": live_fault(slot, "iiwa", "force_spike_N=150", "force_spike_rate_hz=5")}
+
+    def check(run: Run) -> None:
+        assert run.returncode == 1, run.diagnostics()
+        assert_no_data_lost(run)
+        stops = run.stops()
+        assert len(stops) == 1 and stops["supervisor"][0] == StopCode.FORCE_LIMIT
+        reason = run.trial()["stop_reason"]
+        assert "|F| =" in reason and "> limit 120 N" in reason
+        cyc = run.rec.array("/control/cycle")
+        i = int(np.flatnonzero(cyc["supervisor"] != 0)[0])
+        assert abs(cyc["force_N"][i]) > SUITE.supervisor.max_force_N
+        assert np.all(np.abs(cyc["force_N"][:i]) <= SUITE.supervisor.max_force_N), "stopped at the first spike"
+        rx = run.rec.array("/wire/udp/rx")
+        spike_rx_ns = int(rx["t_ns"][rx["t_ns"] <= cyc["t_ns"][i]][-1])
+        reaction_ns = int(cyc["t_ns"][i]) - spike_rx_ns
+        assert 0 <= reaction_ns <= PERIOD_NS + REACTION_GRACE_NS
+        # the robot holds: every pose sent from the stop on is the last one commanded before it
+        poses = [(t, d) for t, _p, d in wire_frames(run.mcap, "/wire/udp/tx")]
+        held = [d for t, d in poses if t >= cyc["t_ns"][i]]
+        before = [d for t, d in poses if t < cyc["t_ns"][i]][-1]
+        assert held and all(d == before for d in held)
+        run.marks["stop_to_crane_disabled_ms"] = round(assert_crane_zeroed_then_disabled(run, int(stops["t_ns"][0])), 1)
+        run.marks.update(reaction_ms=round(reaction_ns / 1e6, 2), force_read_N=round(float(cyc["force_N"][i]), 1),
+                         fault_to_stop_s=round((int(cyc["t_ns"][i]) - run.marks["fault_ns"]) / 1e9, 3))
+
+    run = run_checked(tmp_path, Slot(11, "spike"), check, "--stall-retries", "0", during=spikes)
+    print(f"force spikes 150 N at 5 Hz: {run.marks}")
+
+
+# --- processes dying ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("emulator, slot_index, reasons", [
+    ("iiwa", 12, ("iiwa lost liveliness", "no robot state")),
+    ("crane", 13, ("crane lost liveliness", "no crane status")),
+])
+def test_emulator_killed_mid_trial_stops_it_within_half_a_second(tmp_path, emulator, slot_index, reasons):
+    def check(run: Run) -> None:
+        assert run.returncode == 1, run.diagnostics()
+        assert_no_data_lost(run)
+        stops = run.stops()
+        assert len(stops) == 1
+        reason = run.trial()["stop_reason"] or ""
+        assert any(r in reason for r in reasons), reason
+        stop_after_ns = int(stops["t_ns"][0]) - run.marks["kill_ns"]
+        assert 0 < stop_after_ns < 500_000_000, stop_after_ns / 1e6
+        run.marks["stop_to_crane_disabled_ms"] = round(assert_crane_zeroed_then_disabled(run, int(stops["t_ns"][0])), 1)
+        run.marks.update(kill_to_stop_ms=round(stop_after_ns / 1e6, 1), reason=reason)
+
+    run = run_checked(tmp_path, Slot(slot_index, f"kill-{emulator}"), check, "--stall-retries", "0",
+                      during=kill_child(f"rcbench.emulators.{emulator}"))
+    print(f"{emulator} killed: {run.marks}")
+
+
+def test_recorder_writer_killed_the_trial_goes_on_and_the_file_is_readable_to_its_last_second(tmp_path):
+    def check(run: Run) -> None:
+        assert "trial short: completed" in run.stderr, run.diagnostics()
+        assert "Traceback" not in run.stderr, run.diagnostics()
+        assert run.returncode == 1            # the verdict cannot pass on a truncated recording
+        assert_no_data_lost(run, truncated=True)
+        rec = run.rec
+        assert any("truncated" in w for w in rec.warnings)
+        cyc = rec.array("/control/cycle")
+        kill_ns = run.marks["kill_ns"]
+        kept_s = (kill_ns - int(cyc["t_ns"][-1])) / 1e9
+        assert kept_s <= 1.0, "SPEC 7: on disk at least once a second"
+        assert any(r["kind"] == "start" for r in rec.trial_records())
+        result = run.analysis
+        assert result["truncated"] is True and result["passed"] is False
+        trial = run.trial()
+        assert not trial["complete"] and trial["criteria"], "what was recorded of the trial is still judged"
+        run.marks.update(lost_before_kill_s=round(kept_s, 3), cycles_kept=len(cyc))
+
+    run = run_checked(tmp_path, Slot(14, "writer"), check, "--stall-retries", "0",
+                      during=kill_child("rcbench.harness.recorder", "--writer", settle_s=2.0))
+    print(f"recorder writer killed: {run.marks}")
