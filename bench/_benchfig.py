@@ -140,5 +140,5 @@ def percentiles_us(x_ns) -> dict[str, float | int]:
     if len(x) == 0:
         return {"n": 0, "p50": None, "p99": None, "max": None}
     us = x / 1e3
-    return {"n": int(len(us)), "p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
+    return {"n": len(us), "p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
             "max": float(us.max())}

@@ -31,7 +31,7 @@ from _benchfig import BenchResult, Figure, emit, log  # noqa: E402
 
 
 def generate(path: Path, hours: float) -> None:
-    text = re.sub(r"^period_s = 0\.004", "period_s = 0.001", load_suite().source_text, flags=re.M)
+    text = re.sub(r"^period_s = 0\.004", "period_s = 0.001", load_suite().source_text, flags=re.MULTILINE)
     suite = parse_suite(text)
     one_pass_s = sum(t.trapezoid.duration_s + 1.0 for t in suite.trials)
     repeat = max(1, round(hours * 3600 / one_pass_s))

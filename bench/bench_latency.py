@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import select
 import signal
 import socket
@@ -145,43 +144,64 @@ def _udp_port_filter(port_a: int, port_b: int) -> bytes:
     return b"".join(struct.pack("HBBI", *ins) for ins in prog)
 
 
+def open_lo_tap(port_a: int, port_b: int) -> socket.socket:
+    """A packet socket on ``lo`` that receives the UDP datagrams to ``port_a``/``port_b`` with kernel
+    stamps (SO_TIMESTAMPNS); both copies come through: PACKET_OUTGOING as the sender's datagram leaves,
+    PACKET_HOST as it is looped back.  Raises OSError without CAP_NET_RAW."""
+    import ctypes
+
+    from rcbench.protocols.timestamps import enable_kernel_timestamps
+
+    # ETH_P_ALL: only taps of every protocol see outgoing packets (dev_queue_xmit_nit)
+    sock = socket.socket(socket.AF_PACKET, socket.SOCK_DGRAM, socket.htons(ETH_P_ALL))
+    try:
+        code = _udp_port_filter(port_a, port_b)
+        buf = ctypes.create_string_buffer(code)     # the kernel copies the program at attach time
+        sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER, struct.pack("HL", len(code) // 8, ctypes.addressof(buf)))
+        sock.bind(("lo", ETH_P_ALL))
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        enable_kernel_timestamps(sock)
+    except OSError:
+        sock.close()
+        raise
+    return sock
+
+
+def read_tap(sock: socket.socket) -> tuple[int, int, int, bytes] | None:
+    """One captured datagram: (packet type, destination port, kernel stamp ns, UDP payload), or None."""
+    from rcbench.protocols.timestamps import recvfrom_stamped
+
+    data, source, t_ns = recvfrom_stamped(sock, 2048)
+    if len(data) < 28:
+        return None
+    ihl = (data[0] & 0x0F) * 4
+    (dst_port,) = struct.unpack_from("!H", data, ihl + 2)
+    return source[2], dst_port, t_ns, bytes(data[ihl + 8:])
+
+
 def lo_tap_main(args) -> int:
     """Capture outgoing UDP datagrams to ``--listen``/``--reply-port`` on ``lo`` with the kernel's stamp
     (needs CAP_NET_RAW); on SIGTERM write {"tx": [[dst_port, t_ns, digest], ...]} to ``--out``."""
-    import ctypes
-
     from rcbench.protocols.backplane import payload_digest
-    from rcbench.protocols.timestamps import enable_kernel_timestamps, recvfrom_stamped
 
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
-        # ETH_P_ALL: only taps of every protocol see outgoing packets (dev_queue_xmit_nit)
-        sock = socket.socket(socket.AF_PACKET, socket.SOCK_DGRAM, socket.htons(ETH_P_ALL))
-        code = _udp_port_filter(args.listen, args.reply_port)
-        buf = ctypes.create_string_buffer(code)
-        sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER,
-                        struct.pack("HL", len(code) // 8, ctypes.addressof(buf)))
-        sock.bind(("lo", ETH_P_ALL))
+        sock = open_lo_tap(args.listen, args.reply_port)
     except (OSError, AttributeError) as exc:
         print(f"unavailable {exc.__class__.__name__}: {exc}", flush=True)
         return 0
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-    enable_kernel_timestamps(sock)
     sock.settimeout(0.1)
     tx: list[tuple[int, int, int]] = []
     print("ready", flush=True)
     while not stop.is_set():
         try:
-            data, source, t_ns = recvfrom_stamped(sock, 2048)
-        except (socket.timeout, InterruptedError):
+            got = read_tap(sock)
+        except (TimeoutError, InterruptedError):
             continue
-        if source[2] != PACKET_OUTGOING or len(data) < 28:
-            continue
-        ihl = (data[0] & 0x0F) * 4
-        (dst_port,) = struct.unpack_from("!H", data, ihl + 2)
-        tx.append((dst_port, t_ns, payload_digest(bytes(data[ihl + 8:]))))
+        if got is not None and got[0] == PACKET_OUTGOING:
+            tx.append((got[1], got[2], payload_digest(got[3])))
     Path(args.out).write_text(json.dumps({"tx": tx}))
     return 0
 
@@ -444,7 +464,7 @@ def run_pair(transport: str, seconds: float, rate_hz: float, base_port: int) -> 
                     break
                 if phase == 1:
                     stamps.append((t_tx, t_rx))
-        except socket.timeout:
+        except TimeoutError:
             log("[latency] udp pair: timed out")
         finally:
             sock.close()

@@ -112,11 +112,11 @@ def suite_text_for(config: RunConfig, source_text: str) -> str:
         return source_text
     suite = parse_suite(source_text)
     timeout_s = suite.supervisor.state_timeout_periods * suite.period_s
-    text, n = re.subn(r"^period_s\s*=\s*[0-9.eE+-]+", f"period_s = {config.period_s!r}", source_text, flags=re.M)
+    text, n = re.subn(r"^period_s\s*=\s*[0-9.eE+-]+", f"period_s = {config.period_s!r}", source_text, flags=re.MULTILINE)
     if n != 1:
         raise ValueError("suite TOML: no top-level period_s line to replace")
     periods = round(timeout_s / config.period_s)
-    text, n = re.subn(r"^state_timeout_periods\s*=\s*\d+", f"state_timeout_periods = {periods}", text, flags=re.M)
+    text, n = re.subn(r"^state_timeout_periods\s*=\s*\d+", f"state_timeout_periods = {periods}", text, flags=re.MULTILINE)
     if n != 1:
         raise ValueError("suite TOML: no state_timeout_periods line to replace")
     parse_suite(text)           # still valid
@@ -142,7 +142,7 @@ def run_one(config: RunConfig, index: int, suite_source: str, trials: list[str],
     console = out / "console.log"
     with console.open("wb") as f:
         t_launch = time.monotonic_ns()
-        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, timeout=900)
+        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, timeout=900, check=False)
         t_exit = time.monotonic_ns()
     wall_s = (t_exit - t_launch) / 1e9
     log(f"[suite] {config.name}: exit {proc.returncode} after {wall_s:.1f} s")
@@ -190,7 +190,7 @@ def run_one(config: RunConfig, index: int, suite_source: str, trials: list[str],
     age = (can_tx["t_ns"] + lat - rx_t[np.maximum(j, 0)])[ok_age].astype(np.float64) / 1e6
     force_age = _stats(age)
     cost = np.load(cost_path) if cost_path.exists() else np.zeros(0)
-    recorder = ({"n": int(len(cost)), "median_us": float(np.median(cost) / 1e3),
+    recorder = ({"n": len(cost), "median_us": float(np.median(cost) / 1e3),
                  "p99_us": float(np.percentile(cost, 99) / 1e3), "max_us": float(cost.max() / 1e3)}
                 if len(cost) else {"n": 0})
     failures = [f"{t.name}: {c.name} {c.measured if c.measured is None else round(c.measured, 4)} {c.unit}"
@@ -222,7 +222,7 @@ def run_one(config: RunConfig, index: int, suite_source: str, trials: list[str],
 def _stats(x_ms: np.ndarray) -> dict:
     if len(x_ms) == 0:
         return {"n": 0}
-    return {"n": int(len(x_ms)), "p50": float(np.percentile(x_ms, 50)), "p99": float(np.percentile(x_ms, 99)),
+    return {"n": len(x_ms), "p50": float(np.percentile(x_ms, 50)), "p99": float(np.percentile(x_ms, 99)),
             "max": float(x_ms.max())}
 
 
@@ -257,7 +257,7 @@ def figures(result: BenchResult, runs: list[dict]) -> None:
             Figure(f"suite.{n}.overruns", f"suite {n}: compute overruns", float(r["overruns"]), "", 0.0,
                    target_source="spec 8", command=cmd),
             Figure(f"suite.{n}.platform_stalls", f"suite {n}: platform stalls (not overruns)",
-                   float(stalls["cycles"]), "cycles", command=cmd, note=f"longest {stalls['max_ms']:.1f} ms"),
+                   float(stalls["cycles"]), "cycles", command=cmd, note=f"longest {stalls['max_ms']:.2f} ms"),
             Figure(f"suite.{n}.recorder_median_us", f"suite {n}: recorder cost per cycle, median (in place)",
                    rc.get("median_us"), "µs", 10.0, target_source="spec 8", command=cmd,
                    note=f"p99 {rc.get('p99_us', 0):.1f}, max {rc.get('max_us', 0):.0f} µs over {rc.get('n', 0)} cycles"),

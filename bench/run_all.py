@@ -49,8 +49,9 @@ BENCHES = (
     Bench("suite", "bench_suite.py", (), None),
 )
 
-#: figure key prefix -> (bench, function(details) -> (value, label)) for baselines from another bench
 def _cross_baselines(results: dict[str, dict]) -> None:
+    """Fill in baselines another bench of this invocation measured: the suite's wake error beside
+    bench_loop's naive sleep loop, its in-place recorder cost beside bench_recorder's in-thread writer."""
     loop = results.get("loop", {}).get("details", {})
     rec = results.get("recorder", {}).get("details", {})
     for fig in results.get("suite", {}).get("figures", []):
@@ -73,7 +74,7 @@ def run_bench(bench: Bench, quick: bool) -> dict:
     cmd = [sys.executable, str(HERE / bench.script), *args, "--json"]
     print(f"\n=== {bench.name}: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
     t0 = time.monotonic()
-    proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True)       # stderr: the bench's progress
+    proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, check=False)   # stderr: the bench's progress
     elapsed = time.monotonic() - t0
     try:
         data = json.loads(proc.stdout)
@@ -135,8 +136,8 @@ def markdown(results: dict[str, dict], skipped: list[str], mach_start: dict, mac
     for name in skipped:
         lines.append(f"| {name}: skipped (--quick) | — | — | — | `.venv/bin/python bench/bench_{name}.py` |")
     m = mach_start
-    lines += ["", f"Machine: {m['cpu']}, {m['cores']} cores, kernel {m['kernel']} ({m['os']}), Python {m['python']}; "
-                  f"load average {m['load_average']} at the start, {mach_end['load_average']} at the end."]
+    lines += ["", (f"Machine: {m['cpu']}, {m['cores']} cores, kernel {m['kernel']} ({m['os']}), Python {m['python']}; "
+                   f"load average {m['load_average']} at the start, {mach_end['load_average']} at the end.")]
     total = sum(d.get("elapsed_s", 0) for d in results.values())
     lines.append(f"Benchmarks took {total / 60:.1f} min. ✓/✗: target met / not met.")
     return "\n".join(lines)

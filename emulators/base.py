@@ -71,6 +71,7 @@ class Emulator(ABC):
         self._exit_code = 0
         self.ticks = 0
         self.late_ticks = 0
+        self.rejected_fault_updates = 0     # fault-key payloads that were not a valid update
         self._next_truth_ns = 0
 
     # --- to implement ---------------------------------------------------------------------------
@@ -187,6 +188,7 @@ class Emulator(ABC):
             try:
                 new = self.faults.updated(decode_json_object(bytes(sample.payload.to_bytes()), "fault update"))
             except (ValueError, TypeError) as exc:
+                self.rejected_fault_updates += 1
                 self.event("warning", f"rejected fault update: {clip(str(exc))}")
                 continue
             old, self.faults = self.faults, new
@@ -195,6 +197,6 @@ class Emulator(ABC):
 
     def _publish_status(self, now_ns: int) -> None:
         body = {"t_ns": now_ns, "emulator": self.name, "ticks": self.ticks, "late_ticks": self.late_ticks,
-                "faults": self.faults.active}
+                "faults": self.faults.active, "rejected_fault_updates": self.rejected_fault_updates}
         body.update(self.status())
         self._status_pub.put(json.dumps(body, default=str))

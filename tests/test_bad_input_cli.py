@@ -109,9 +109,11 @@ CASES = [
     ("fault-bad-port", ["fault", "iiwa", "loss_pct=1", "--base-port", "99999"], "base_port 99999 out of range"),
     ("fault-bad-router", ["fault", "iiwa", "loss_pct=1", "--router", "zenohd", "--timeout-s", "1"], "rejected"),
     # trials: every one must fail before an emulator is started or {out} is written
-    ("trials-suite-missing", ["trials", "--suite", "{dir}/nope.toml", "--out", "{out}", *BENCH], "suite file not found"),
+    ("trials-suite-missing", ["trials", "--suite", "{dir}/nope.toml", "--out", "{out}", *BENCH],
+     "suite file not found"),
     ("trials-suite-is-a-dir", ["trials", "--suite", "{dir}", "--out", "{out}", *BENCH], "suite file is not a file"),
-    ("trials-suite-nan", ["trials", "--suite", "{suite_nan}", "--out", "{out}", *BENCH], "period_s: expected a number > 0"),
+    ("trials-suite-nan", ["trials", "--suite", "{suite_nan}", "--out", "{out}", *BENCH],
+     "period_s: expected a number > 0"),
     ("trials-suite-deep", ["trials", "--suite", "{suite_deep}", "--out", "{out}", *BENCH], "nested too deeply"),
     ("trials-suite-huge-int", ["trials", "--suite", "{suite_huge}", "--out", "{out}", *BENCH],
      "supervisor.max_force_N: expected a number > 0"),
@@ -160,7 +162,13 @@ CASES = [
 
 
 def _run(argv: list[str]) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "rcbench", *argv], capture_output=True, text=True, timeout=120)
+    return subprocess.run([sys.executable, "-m", "rcbench", *argv], capture_output=True, text=True, timeout=120,
+                          check=False)
+
+
+def _emulators_of(bench: str) -> bool:
+    """Whether any process of ``bench`` is running (pgrep exits 1 when nothing matches)."""
+    return subprocess.run(["pgrep", "-f", "--", f"--bench {bench}"], capture_output=True, check=False).returncode != 1
 
 
 @pytest.fixture(scope="module")
@@ -206,7 +214,7 @@ def test_a_bad_suite_fails_before_any_emulator_starts(tmp_path):
     assert result.stderr.strip().splitlines()[-1] == \
         "rcbench trials: error: environment.rope_length_m: unknown key (allowed: K_e, mass_kg, rope_m)"
     assert not out.exists() and "starting emulators" not in result.stderr
-    assert subprocess.run(["pgrep", "-f", "--", "--bench fuzz-cli-suite"], capture_output=True).returncode == 1
+    assert not _emulators_of("fuzz-cli-suite")
 
 
 def test_an_emulator_that_rejects_its_pass_through_argument_ends_trials_cleanly(tmp_path):
@@ -221,4 +229,4 @@ def test_an_emulator_that_rejects_its_pass_through_argument_ends_trials_cleanly(
     assert "rcbench trials: error: emulator 'iiwa' exited with code 2 before coming up" in result.stderr
     assert "invalid choice: 'turbo'" in result.stderr            # the emulator's own message, quoted
     assert not (out / "trials.mcap").exists()
-    assert subprocess.run(["pgrep", "-f", "--", "--bench fuzz-cli-child"], capture_output=True).returncode == 1
+    assert not _emulators_of("fuzz-cli-child")

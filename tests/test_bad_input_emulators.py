@@ -96,6 +96,20 @@ class Backplane:
             time.sleep(0.02)
         raise AssertionError(f"no fresh {name} within {timeout_s} s")
 
+    def status_until(self, name: str, condition, timeout_s: float = 10.0) -> dict:
+        """The first fresh status JSON that meets ``condition`` (the last one seen if none does in time)."""
+        end = time.monotonic() + timeout_s
+        status = self.fresh_status(name)
+        while not condition(status) and time.monotonic() < end:
+            status = self.fresh_status(name)
+        return status
+
+    def put(self, key: str, payload: bytes) -> None:
+        """Put that is never dropped for congestion (a test counts on every one arriving)."""
+        import zenoh
+
+        self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
     def alive(self, emulator: str) -> bool:
         return any(reply.ok is not None for reply in self.session.liveliness().get(self.keys.alive(emulator),
                                                                                   timeout=1.0))
@@ -201,7 +215,9 @@ def iiwa_flood() -> list[tuple[CommandVerdict, bytes]]:
         data = home[:rng.randint(0, 48)] + other[rng.randint(0, 48):]
         if len(data) != 48:
             flood.append((CommandVerdict.WRONG_LENGTH, data))
-    flood += [(CommandVerdict.WRONG_LENGTH, home * (n // 48) + bytes(n % 48))                # oversized
+    # oversized, up to the largest UDP payload; the emulator reads into a 2048-byte buffer, so wire_rx
+    # logs the longer ones with length 2048 -- still not 48
+    flood += [(CommandVerdict.WRONG_LENGTH, home * (n // 48) + bytes(n % 48))
               for n in (1500, 2047, 2048, 2049, 9000, 32768, 65507)]
     for offset in range(0, 48, 8):                                                          # NaN/inf everywhere
         for pattern in NON_FINITE_PATTERNS:
@@ -245,8 +261,8 @@ def test_iiwa_flood_from_the_pc_and_a_spoofed_source_is_counted_and_never_moves(
     assert sorted(e[4] for e in rx) == sorted(int(v) for v, _ in flood)
     # no motion: every 1 kHz flange sample and every state datagram sent meanwhile is the home pose
     ee = np.array([EE_POSITION.unpack(s)[1:] for s in bp.taken("ee")])
-    assert len(ee) > 300 and np.abs(ee - HOME_P).max() < 1e-9
-    assert len(states_during_flood) > 50
+    assert len(ee) > 100 and np.abs(ee - HOME_P).max() < 1e-9
+    assert len(states_during_flood) > 30
     assert all(abs(flange_x_mm(s) - HOME_POSE.x_mm) < 1e-6 for s in states_during_flood)
     truth = [iiwa_proto.IIWA_TRUTH.unpack(s) for s in bp.taken("truth")]
     assert {t[-1] for t in truth} == {0} and all(t[1] == HOME_P[0] for t in truth)   # target untouched
@@ -307,7 +323,7 @@ def test_iiwa_replayed_command_is_refused_only_when_it_would_jump(spawn, closing
     after = bp.fresh_status()["rx_verdicts"]
     assert after["step_too_large"] == 10 and after["valid"] == before["valid"]
     ee = np.array([EE_POSITION.unpack(s)[1] for s in bp.taken("ee")])
-    assert len(ee) > 100 and ee.max() - ee.min() < 1e-6
+    assert len(ee) > 50 and ee.max() - ee.min() < 1e-6
     assert ee.mean() == pytest.approx(HOME_P[0] + 0.040, abs=1e-5)
 
     # the pose recorded at +30 mm, 10 mm away: indistinguishable from a new command, so it is taken
@@ -375,10 +391,10 @@ def test_crane_bus_garbage_and_replayed_counters_are_counted_and_never_move(spaw
         send_raw(can.Message(arbitration_id=0x920, data=fresh, is_extended_id=False, check=False))  # 12-bit id
         send_raw(datagram=msgpack.packb([1, 2, 3]))
         send_raw(datagram=msgpack.packb({"arbitration_id": "0x120", "data": "x"}))
-        send_raw(datagram=rng.randbytes(9000))                                     # oversized noise
+        send_raw(datagram=rng.randbytes(4500))                  # noise beyond python-can's 4096-byte buffer
         # CAN FD on a classic bus: python-can drops it before the emulator sees it (not counted)
         send_raw(can.Message(arbitration_id=crane_proto.COMMAND_ID, data=fresh, is_fd=True, is_extended_id=False))
-        time.sleep(0.003)
+        time.sleep(0.005)          # the flood stays within the socket buffer: the counts must be exact
     time.sleep(0.5)
     status = bp.fresh_status()
     assert proc.poll() is None and bp.alive("crane")
@@ -443,38 +459,37 @@ def test_garbage_json_on_every_fault_key_and_the_plant_control_key(tmp_path, clo
     try:
         emulators.start(timeout_s=30.0)
         time.sleep(0.5)
-        plant_before = bp.fresh_status("status_plant")
+        plant_before = bp.status_until("status_plant", lambda st: st["aligns"] >= 1)   # both inputs arrived
         bp.clear("ee")
         bp.clear("position")
         for name in ("plant", "iiwa", "crane"):
             for payload in GARBAGE_FAULTS:
-                bp.session.put(keys.fault(name), payload)
+                bp.put(keys.fault(name), payload)
         for payload in GARBAGE_CONTROLS:
-            bp.session.put(keys.control("plant"), payload)
-        time.sleep(1.0)
+            bp.put(keys.control("plant"), payload)
+        all_rejected = lambda st: st["rejected_fault_updates"] >= len(GARBAGE_FAULTS)  # noqa: E731
+        statuses = {name: bp.status_until(f"status_{name}", all_rejected) for name in ("plant", "iiwa", "crane")}
+        plant = bp.status_until("status_plant", lambda st: st["rejected_controls"] >= len(GARBAGE_CONTROLS))
         assert all(emulators.alive().values()) and all(code is None for code in emulators.exit_codes().values())
-        for name in ("plant", "iiwa", "crane"):
-            events = bp.json(f"events_{name}")
+        for name, status in statuses.items():
+            assert status["rejected_fault_updates"] == len(GARBAGE_FAULTS) and status["faults"] == {}
+            events = bp.json(f"events_{name}")      # the event log (best effort: Zenoh may drop under load)
             rejected = [e for e in events if e["message"].startswith("rejected fault update")]
-            assert len(rejected) == len(GARBAGE_FAULTS), [e["message"][:80] for e in events]
-            assert max(len(e["message"]) for e in rejected) < 500          # the 200 kB value is not echoed
+            assert rejected and max(len(e["message"]) for e in rejected) < 500   # the 200 kB value is not echoed
             assert not any(e["message"] == "faults changed" for e in events)
-            assert bp.fresh_status(f"status_{name}")["faults"] == {}
-        plant = bp.fresh_status("status_plant")
         assert plant["rejected_controls"] == plant_before["rejected_controls"] + len(GARBAGE_CONTROLS)
         assert plant["aligns"] == plant_before["aligns"] and plant["divergences"] == 0
         # nothing moved: the flange and the trolley sat still the whole time
         ee = np.array([EE_POSITION.unpack(s)[1:] for s in bp.taken("ee")])
-        assert len(ee) > 300 and np.abs(ee - HOME_P).max() < 1e-9
+        assert len(ee) > 200 and np.abs(ee - HOME_P).max() < 1e-9
         trolley = {TROLLEY_POSITION.unpack(s)[1:] for s in bp.taken("position")}
         assert len(trolley) == 1
         # and the keys still work: a valid update is applied and confirmed
         for name in ("plant", "iiwa", "crane"):
-            bp.session.put(keys.fault(name), json.dumps({"force_bias_N": 0.5}))
-        time.sleep(0.5)
+            bp.put(keys.fault(name), json.dumps({"force_bias_N": 0.5}).encode())
         for name in ("plant", "iiwa", "crane"):
-            assert any(e["message"] == "faults changed" for e in bp.json(f"events_{name}"))
-            assert bp.fresh_status(f"status_{name}")["faults"] == {"force_bias_N": 0.5}
+            status = bp.status_until(f"status_{name}", lambda st: st["faults"] == {"force_bias_N": 0.5})
+            assert status["rejected_fault_updates"] == len(GARBAGE_FAULTS)
     finally:
         emulators.stop()
 

@@ -576,6 +576,7 @@ def test_live_garbage_flood_neither_crashes_nor_moves(live):
     crane.wait_state(CraneState.READY)
     crane.command(0, enable=False)                        # counter 0 accepted: later repeats are stale
     time.sleep(0.05)
+    t_flood_ns = time.monotonic_ns()
     raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
     try:
@@ -596,7 +597,9 @@ def test_live_garbage_flood_neither_crashes_nor_moves(live):
     assert statuses and {s[0] for s in statuses} == {CraneState.READY}
     truth = crane.truth()
     assert any(s[FAULT_IDX] & FaultBits.CRC for s in truth) and any(s[FAULT_IDX] & FaultBits.STALE_COUNTER for s in truth)
-    assert all(s[TROLLEY_V_IDX] == 0.0 and s[STATE_IDX] == CraneState.READY for s in truth[-800:])
+    flood = [s for s in truth if s[0] >= t_flood_ns]       # truth is 250 Hz: judge from the flood on
+    assert len(flood) > 100
+    assert all(s[TROLLEY_V_IDX] == 0.0 and s[STATE_IDX] == CraneState.READY for s in flood)
     positions = {TROLLEY_POSITION.unpack(p)[1:] for p in crane.taken("position")}
     assert positions == {(0.57587, 0.0, 1.5)}
     time.sleep(0.3)

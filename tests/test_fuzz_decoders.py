@@ -17,6 +17,7 @@ No sockets, no processes: this file runs in a few seconds.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import random
@@ -124,9 +125,8 @@ crane_frames = st.one_of(st.binary(max_size=16), st.binary(min_size=7, max_size=
 def test_crane_decoders_on_arbitrary_frames(data, can_id):
     contract(crane.decode_command, data, CraneFrameError, check_crane_command)
     contract(crane.decode_status, data, CraneFrameError, check_crane_status)
-    contract(lambda d: crane.decode_feedback(can_id, d), data, CraneFrameError, check_feedback)
-    for feedback_id in crane.FEEDBACK_IDS:
-        contract(lambda d: crane.decode_feedback(feedback_id, d), data, CraneFrameError, check_feedback)
+    for frame_id in (can_id, *sorted(crane.FEEDBACK_IDS)):
+        contract(functools.partial(crane.decode_feedback, frame_id), data, CraneFrameError, check_feedback)
 
 
 #: every fixed layout that crosses a process boundary: the backplane's physics samples, the
@@ -140,7 +140,7 @@ LAYOUTS = [backplane.EE_POSITION, backplane.TROLLEY_POSITION, backplane.CONTACT_
 @FUZZ
 @given(data=st.data())
 def test_every_sample_layout_unpack_on_arbitrary_bytes(layout, data):
-    size = data.draw(st.sampled_from([layout.size, layout.size, layout.size - 1, layout.size + 1, 0]) | st.integers(0, 300))
+    size = data.draw(st.sampled_from([layout.size, layout.size - 1, layout.size + 1, 0]) | st.integers(0, 300))
     payload = data.draw(st.binary(min_size=max(size, 0), max_size=max(size, 0)))
     contract(layout.unpack, payload, ValueError, check_layout(layout))
 
@@ -365,7 +365,7 @@ def test_crane_mutations_of_valid_frames(which):
     decode, check = CRANE_DECODERS[which]
     seeds = crane_seeds(which, random.Random(7))
     outcomes: dict[str, int] = {}
-    for kind, data in Mutator(13, seeds, []).cases(MUTATIONS_PER_CODEC):
+    for _kind, data in Mutator(13, seeds, []).cases(MUTATIONS_PER_CODEC):
         result = contract(decode, data, CraneFrameError, check)
         reason = result.reason if isinstance(result, CraneFrameError) else "valid"
         if len(data) != crane.FRAME_LENGTH:
@@ -412,7 +412,7 @@ def test_sample_layout_mutations(layout):
     rng = random.Random(17)
     seeds = [layout_seed(layout, rng) for _ in range(4)]
     offsets = float_offsets(layout)
-    for kind, data in Mutator(19, seeds, [o for o, _ in offsets]).cases(MUTATIONS_PER_CODEC // 3):
+    for _kind, data in Mutator(19, seeds, [o for o, _ in offsets]).cases(MUTATIONS_PER_CODEC // 3):
         result = contract(layout.unpack, data, ValueError, check_layout(layout))
         if len(data) != layout.size:
             assert isinstance(result, ValueError) and "bytes" in str(result)
