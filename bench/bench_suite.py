@@ -35,6 +35,7 @@ Ports (bench ranges): Zenoh base 17850-17880, UDP 36100-36399, CAN multicast 436
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shutil
 import subprocess
@@ -139,6 +140,7 @@ def run_one(config: RunConfig, index: int, suite_source: str, trials: list[str],
         argv += ["--trial", name]
     cmd = [sys.executable, __file__, "--child", str(cost_path), "--", *argv]
     log(f"[suite] {config.name}: python -m rcbench {' '.join(argv)}")
+    load_before = " ".join(f"{x:.2f}" for x in os.getloadavg())     # how quiet the machine was
     console = out / "console.log"
     with console.open("wb") as f:
         t_launch = time.monotonic_ns()
@@ -210,7 +212,10 @@ def run_one(config: RunConfig, index: int, suite_source: str, trials: list[str],
         "force_age_at_crane_ms": force_age, "udp_latency_ms": tm["udp_latency_ms"],
         "can_latency_ms": tm["can_latency_ms"], "state_inter_arrival_ms": tm.get("state_inter_arrival_ms", {}),
         "recorder_cost": recorder, "recording": str(out / "trials.mcap"), "command": "python -m rcbench " + " ".join(argv),
+        "load_average_before": load_before,
     }
+    if proc.returncode != 0:
+        d["console_tail"] = console.read_text(errors="replace")[-1500:]
     log(f"[suite] {config.name}: {'PASS' if result.passed else 'FAIL'}; trials {trial_time_s:.1f} s, overhead "
         f"{d['overhead_s']:.1f} s {overhead}; wake p99 {d['wake_error_us'].get('p99', float('nan')):.1f} µs; "
         f"overruns {d['overruns']}; stalls {stalls}; recorder {recorder}; f2c {d['force_to_crane_ms']}")

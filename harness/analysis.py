@@ -39,6 +39,7 @@ _REC_HEADER = 9                        # opcode + u64 length
 #: Topics decoded by default (what :func:`analyze` needs); every other topic is only counted.
 ANALYSIS_TOPICS = ("/control/cycle", "/control/timing", "/wire/udp/tx", "/wire/udp/rx", "/wire/can/tx",
                    "/wire/can/rx", "/emulator/iiwa/wire_rx", "/emulator/crane/wire_rx", "/plant/truth",
+                   "/plant/contact_force",   # 1 kHz from another process: evidence of machine-wide stalls
                    "/trial", "/events")
 
 
@@ -432,6 +433,19 @@ def platform_stalls(tim: np.ndarray) -> dict[str, float]:
     return {"cycles": int(np.count_nonzero(hit)), "max_ms": float(np.max(np.maximum(late, off_cpu)[hit]) / 1e6)}
 
 
+def _stalled_elsewhere(starts_ns: np.ndarray, ends_ns: np.ndarray, other_t_ns: np.ndarray,
+                       gap_ns: int = 3_000_000) -> int:
+    """How many of the windows [start, end] overlap a gap > ``gap_ns`` in another process's 1 kHz stream
+    (the plant's contact force): when two independent processes stall together, the machine stalled,
+    not the control loop's own work.  Where the VM charges stolen time to the thread, this is the only
+    evidence; on real hardware there is no such stream and every long cycle counts."""
+    if len(starts_ns) == 0 or len(other_t_ns) < 2:
+        return 0
+    j = np.clip(np.searchsorted(other_t_ns, ends_ns, "left"), 1, len(other_t_ns) - 1)
+    gap_start, gap_end = other_t_ns[j - 1], other_t_ns[j]
+    return int(np.count_nonzero((gap_end - gap_start > gap_ns) & (gap_start < ends_ns) & (gap_end > starts_ns)))
+
+
 def _runs_at_least(flag: np.ndarray, t_ns: np.ndarray, min_duration_ns: float) -> int:
     """Number of runs of True lasting at least ``min_duration_ns`` (first to last sample of the run)."""
     if len(flag) == 0:
@@ -484,11 +498,17 @@ def _derive(rec: Recording, window_ns: int) -> _Derived:
     udp_lat = match_latency_ns(udp_tx["t_ns"], udp_tx["digest"], iiwa_rx["t_ns"], iiwa_rx["digest"], window_ns)
     can_lat = match_latency_ns(can_tx["t_ns"], can_tx["digest"], crane_rx["t_ns"], crane_rx["digest"], window_ns)
     f2c = np.full(len(can_tx), -1, np.int64)
-    if len(cyc) and len(can_tx):
-        idx = np.searchsorted(cyc["t_ns"], can_tx["t_ns"], "right") - 1
-        ok = (idx >= 0) & (can_lat >= 0)
+    tim = rec.array("/control/timing")
+    if len(tim) and len(can_tx):
+        # A command belongs to the cycle whose work window [wake, wake + compute] holds its send time;
+        # frames sent outside any cycle (connecting, the safe stop) have no force behind them.
+        wake = tim["wake_ns"]
+        idx = np.searchsorted(wake, can_tx["t_ns"], "right") - 1
+        inside = idx >= 0
+        inside[inside] &= can_tx["t_ns"][inside] <= wake[idx[inside]] + tim["compute_ns"][idx[inside]]
+        ok = inside & (can_lat >= 0)
         rx_t = can_tx["t_ns"] + can_lat
-        f2c[ok] = rx_t[ok] - cyc["t_ns"][idx[ok]]
+        f2c[ok] = rx_t[ok] - wake[idx[ok]]
     return _Derived(rec.column("/wire/udp/tx", "t_ns"), udp_lat, rec.column("/wire/can/tx", "t_ns"), can_lat, f2c,
                     len(iiwa_rx) > 0, len(crane_rx) > 0)
 
@@ -602,9 +622,16 @@ def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: 
     measured["contact_losses"] = (float(_runs_at_least(lost, cyc["t_ns"], an.contact_min_duration_s * 1e9))
                                   if len(cyc) else None, "")
     stalls = platform_stalls(tim)
-    measured["loop_overruns"] = (float(np.count_nonzero(tim["overrun"] & rs.OVERRUN_COMPUTE)) if len(tim) else None,
-                                 f"platform stalls (not counted): {stalls['cycles']} cycle(s), longest "
-                                 f"{stalls['max_ms']:.1f} ms" if stalls["cycles"] else "")
+    compute = (tim["overrun"] & rs.OVERRUN_COMPUTE) != 0 if len(tim) else np.zeros(0, bool)
+    shared = _stalled_elsewhere(tim["wake_ns"][compute], tim["wake_ns"][compute] + tim["compute_ns"][compute],
+                                rec.column("/plant/contact_force", "t_ns") if rec.counts.get("/plant/contact_force")
+                                else np.zeros(0, np.int64))
+    note = []
+    if stalls["cycles"]:
+        note.append(f"platform stalls (not counted): {stalls['cycles']} cycle(s), longest {stalls['max_ms']:.1f} ms")
+    if shared:
+        note.append(f"{shared} long cycle(s) not counted: the plant process stalled at the same time (VM stall)")
+    measured["loop_overruns"] = (float(np.count_nonzero(compute) - shared) if len(tim) else None, "; ".join(note))
     wake_err = (tim["wake_ns"] - tim["scheduled_ns"]).astype(np.float64)
     p = _p99(wake_err)
     measured["wake_error_p99_ms"] = (None if p is None else p / 1e6, "")

@@ -262,7 +262,10 @@ class ControlRuntime:
                 # Ours only if the thread really was busy; a stall from outside shows as wall >> CPU time.
                 overrun |= OVERRUN_COMPUTE if cpu_ns > scheduler.period_ns // 2 else OVERRUN_PREEMPTED
             rec.timing(self.cycle, wake.scheduled_ns, now, compute_ns, cpu_ns, overrun)
-            stall_ns = max(stall_ns, wake.error_ns if wake.missed else 0, compute_ns - cpu_ns)
+            # A cycle this long (normal: < 1 ms) is a stall whatever the CPU clock says: a VM may charge
+            # host-stolen time to the running thread.  Its verdict still comes from the analysis.
+            stall_ns = max(stall_ns, wake.error_ns if wake.missed else 0, compute_ns - cpu_ns,
+                           compute_ns if compute_ns > scheduler.period_ns else 0)
             self.cycle += 1 + wake.missed
             cycles += 1
             if stop is not None:
