@@ -159,6 +159,8 @@ class ControlRuntime:
         self.robot_limiter = VelocityLimiter(suite.supervisor.max_robot_speed_mps)
         self.crane_limiter = VelocityLimiter(suite.supervisor.max_crane_speed_mps)
         self.crane_every = max(1, round(suite.crane_command_period_s / suite.period_s))
+        self.robot_every = max(1, round(suite.robot_command_period_s / suite.period_s))
+        self._unsent_dx_m = 0.0
         self.cycle = 0
         self.x_cmd_m = math.nan
         self.v_ac_sent = 0.0
@@ -244,8 +246,12 @@ class ControlRuntime:
                                                 m.last_crane_status_ns, m.crane_faults, m.crane_fault_names,
                                                 dead))
             if stop is None:
-                self._record_udp_tx(iiwa.send_increment(x_next - self.x_cmd_m))
+                self._unsent_dx_m += x_next - self.x_cmd_m
                 self.x_cmd_m = x_next
+                if self.cycle % self.robot_every == 0:
+                    # the increments since the last datagram; the wire carries the absolute pose
+                    self._record_udp_tx(iiwa.send_increment(self._unsent_dx_m))
+                    self._unsent_dx_m = 0.0
                 if self.cycle % self.crane_every == 0:
                     self._send_crane(v_crane, enable=True)
                     self.v_ac_sent = v_crane

@@ -130,6 +130,7 @@ class Suite:
     tau_r_s: float
     tau_c_s: float
     crane_command_period_s: float
+    robot_command_period_s: float    # how often the absolute pose goes to the robot (>= period_s)
     start_x_m: float
     supervisor: SupervisorLimits
     analysis: AnalysisSettings
@@ -270,8 +271,8 @@ def _trial(data: Any, path: str, defaults: dict[str, Limit]) -> TrialSpec:
 def parse_suite(text: str, origin: str = "<suite>") -> Suite:
     """Parse and validate a suite TOML document."""
     data = _loads(text, origin)
-    top = {"name", "description", "period_s", "crane_command_period_s", "start_x_m", "robot", "crane",
-           "environment", "design", "supervisor", "analysis", "criteria", "trial"}
+    top = {"name", "description", "period_s", "crane_command_period_s", "robot_command_period_s", "start_x_m",
+           "robot", "crane", "environment", "design", "supervisor", "analysis", "criteria", "trial"}
     _no_unknown(data, top, "")
     env_t = _table(data.get("environment"), "environment") if "environment" in data else None
     if env_t is None:
@@ -334,6 +335,7 @@ def parse_suite(text: str, origin: str = "<suite>") -> Suite:
             tau_r_s=_number(design, "tau_r_s", "design", default=0.02, positive=True),
             tau_c_s=_number(design, "tau_c_s", "design", default=0.1, positive=True),
             crane_command_period_s=_number(data, "crane_command_period_s", "", default=0.010, positive=True),
+            robot_command_period_s=_number(data, "robot_command_period_s", "", default=0.004, positive=True),
             start_x_m=start_x, supervisor=supervisor, analysis=analysis, trials=trials, source_text=text,
         )
     except SuiteError:
