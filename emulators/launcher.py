@@ -21,6 +21,7 @@ import argparse
 import ctypes
 import importlib.util
 import math
+import os
 import shlex
 import signal
 import subprocess
@@ -66,7 +67,8 @@ class EmulatorSet:
     def __init__(self, backplane: BackplaneConfig, names: Iterable[str],
                  extra_args_by_name: dict[str, list[str]] | None = None,
                  log_dir: str | Path | None = None, python: str = sys.executable,
-                 module_prefix: str = MODULE_PREFIX, die_with_parent: bool = True) -> None:
+                 module_prefix: str = MODULE_PREFIX, die_with_parent: bool = True,
+                 realtime_priority: int | None = None) -> None:
         self.backplane = backplane
         self.names = list(dict.fromkeys(names))
         if not self.names:
@@ -79,6 +81,8 @@ class EmulatorSet:
         self.python = python
         self.module_prefix = module_prefix
         self.die_with_parent = die_with_parent and sys.platform.startswith("linux")
+        self.realtime_priority = realtime_priority
+        self.realtime: dict[str, str] = {}
         self.processes: dict[str, subprocess.Popen] = {}
         self._logs: dict[str, Any] = {}
         self._session = None
@@ -118,6 +122,8 @@ class EmulatorSet:
                     start_new_session=True,
                     preexec_fn=_die_with_parent if self.die_with_parent else None)
             self._wait_alive(timeout_s)
+            if self.realtime_priority is not None:
+                self._make_realtime(self.realtime_priority)
         except BaseException:
             self.stop()
             raise
@@ -140,6 +146,16 @@ class EmulatorSet:
                     f"emulator(s) {missing} not alive after {timeout_s:g} s on bench "
                     f"{self.backplane.bench!r}:\n{tails}")
             time.sleep(0.05)
+
+    def _make_realtime(self, priority: int) -> None:
+        """SCHED_FIFO for each emulator's main thread (its device loop), like the real devices' real-time
+        controllers; below the harness's control loop.  Where not permitted, they stay as they are."""
+        for name, proc in self.processes.items():
+            try:
+                os.sched_setscheduler(proc.pid, os.SCHED_FIFO, os.sched_param(priority))
+                self.realtime[name] = f"SCHED_FIFO {priority}"
+            except (PermissionError, OSError, AttributeError) as exc:
+                self.realtime[name] = f"SCHED_OTHER ({exc.__class__.__name__})"
 
     def alive(self) -> dict[str, bool]:
         """Emulator name -> its liveliness token is currently declared."""

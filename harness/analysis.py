@@ -712,8 +712,12 @@ def analyze(recording: Recording, suite: Suite | None = None) -> SuiteResult:
     # The trials the run was asked for (``rcbench trials --trial``), else the whole suite.
     requested = recording.metadata.get("suite", {}).get("trials")
     expected = [t for t in suite.trials if t.name in requested.split(",")] if requested else list(suite.trials)
+    judged = {r.name.split("#")[0] for r in results if not r.superseded}
     for spec in expected:
-        if spec.name not in seen:
+        if spec.name in seen and spec.name not in judged:
+            results.append(TrialResult(spec.name, spec, [], None, False,
+                                       notes=["every attempt was superseded after a platform stall: no verdict"]))
+        elif spec.name not in seen:
             results.append(TrialResult(spec.name, spec, [], None, False,
                                        notes=["not in the recording (not run, or the file was cut before it)"]))
     tim = recording.array("/control/timing")

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
@@ -31,6 +32,7 @@ from rcbench.harness.suite import Suite, TrialSpec
 from rcbench.harness.supervisor import CycleInputs, Stop, Supervisor
 
 PROGRESS_PERIOD_S = 0.25
+VXR_BASELINE_NS = 30_000_000     # robot velocity from positions at least 30 ms apart
 PROGRESS_MARGIN_NS = 300_000     # slack kept free beyond the spin and the slowest refresh seen
 MOVE_SPEED_MPS = 0.2            # robot speed between trials (returns to the start pose), < supervisor 0.25
 MOVE_RAMP_S = 0.3               # 0.67 m/s^2: gentle for the iiwa (its servo allows 5 m/s^2)
@@ -52,7 +54,7 @@ class Measurements:
     crane_state: int = 0
     crane_faults: int = 0
     crane_fault_names: str = ""
-    _prev_state: tuple[int, float] | None = None
+    _state_history: deque = field(default_factory=lambda: deque(maxlen=32))   # (t_ns, x_m) of recent states
     _prev_crane: tuple[int, float] | None = None
 
 
@@ -340,17 +342,19 @@ class ControlRuntime:
             x = float(self.iiwa.measured_position_m()[0]) if received is self.iiwa.latest else None
             if x is None:
                 continue
-            if m._prev_state is not None:
-                t_prev, x_prev = m._prev_state
-                dt = (received.t_ns - t_prev) / 1e9
-                if dt > 1e-4:
-                    m.v_xr_mps = (x - x_prev) / dt
-            m._prev_state = (received.t_ns, x)
+            # v_xr over a baseline of at least VXR_BASELINE_S: one stock state period (36 ms); with the
+            # fast profile (4 ms) a single difference would amplify the emulator's 1 ms tick grid.
+            history = m._state_history
+            older = [s for s in history if received.t_ns - s[0] >= VXR_BASELINE_NS]
+            t_old, x_old = older[-1] if older else (history[0] if history else (None, None))
+            if t_old is not None and received.t_ns - t_old > 100_000:
+                m.v_xr_mps = (x - x_old) / ((received.t_ns - t_old) / 1e9)
+            history.append((received.t_ns, x))
             m.x_r_m = x
             m.force_N = self.iiwa.measured_force_N()
             m.last_state_ns = received.t_ns
         for frame in self.crane.poll():
-            self.rec.wire("/wire/can/rx", frame.t_ns, frame.can_id, frame.data)
+            self.rec.wire("/wire/can/rx", frame.stamp_ns, frame.can_id, frame.data)   # bus (kernel) stamp
         status = self.crane.latest_status
         if status is not None and self.crane.latest_status_ns is not None:
             m.last_crane_status_ns = self.crane.latest_status_ns

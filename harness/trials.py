@@ -26,6 +26,8 @@ from rcbench.protocols.backplane import DEFAULT_BASE_PORT, DEFAULT_BENCH, Backpl
 from rcbench.protocols.iiwa import COMMAND_PORT, STATE_PORT
 
 EMULATORS = ("plant", "iiwa", "crane")
+CONTROL_RT_PRIORITY = 50     # the control loop ...
+EMULATOR_RT_PRIORITY = 40    # ... above the emulated devices' loops, which are above everything else
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -235,7 +237,8 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
     try:
         if target.emulated:
             console.print(f"starting emulators {', '.join(EMULATORS)} on bench {backplane.bench!r} (loopback)")
-            emulators = EmulatorSet(backplane, EMULATORS, _emulator_args(args, target), log_dir=out / "emulator-logs")
+            emulators = EmulatorSet(backplane, EMULATORS, _emulator_args(args, target), log_dir=out / "emulator-logs",
+                                    realtime_priority=None if args.no_realtime else EMULATOR_RT_PRIORITY)
             emulators.start(timeout_s=30.0)
             console.print(f"emulators alive after {time.monotonic() - t_start:.1f} s")
             from rcbench.protocols.backplane import open_session
@@ -268,7 +271,9 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
                 align_pub.put(json.dumps({"align": True}))   # no wait: the trial starts with a rest
 
         if not args.no_realtime:
-            realtime = enable_realtime()
+            realtime = enable_realtime(CONTROL_RT_PRIORITY)
+        if emulators is not None:
+            realtime.update({f"emulator {k}": v for k, v in emulators.realtime.items()})
         recorder.event("info", "realtime: " + "; ".join(f"{k}: {v}" for k, v in realtime.items()))
         # No pause longer than the PLC watchdog (3 command periods) between phases: the collector stays
         # off for the whole suite (collected and frozen before it).
@@ -281,6 +286,13 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
                 # A supervisor stop before the first trial (fault, lost wire): never start a trial from a
                 # pose it was not planned for, with a crane that was just disabled.
                 console.print(f"[red]could not reach the start pose: {start.reason}; no trial run[/red]")
+            def back_to_start(after: str) -> bool:
+                hold = runtime.hold(suite.supervisor.settle_s, f"settle after {after}")
+                back = runtime.move_to_start() if hold.completed else hold
+                if not back.completed:
+                    console.print(f"[red]could not return to the start pose: {back.reason}[/red]")
+                return back.completed
+
             for i, spec in enumerate(trials if start.completed else []):
                 for attempt in range(args.stall_retries + 1):
                     may_retry = attempt < args.stall_retries
@@ -289,19 +301,14 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
                     if "superseded" not in outcome.extra:
                         break
                     console.print(f"[yellow]trial {spec.name}: {outcome.extra['superseded']}[/yellow]")
-                    runtime.hold(suite.supervisor.settle_s, f"settle after {spec.name}")
-                    runtime.move_to_start()
+                    if not back_to_start(spec.name):
+                        break          # no judged attempt: the analysis reports the trial as not run
                 if not outcome.completed:
                     console.print(f"[red]trial {spec.name} stopped by the supervisor: {outcome.reason}[/red]")
                     if dead():
                         break
                     runtime.reenable_crane()
-                if i == len(trials) - 1:
-                    break
-                hold = runtime.hold(suite.supervisor.settle_s, f"settle after {spec.name}")
-                back = runtime.move_to_start() if hold.completed else hold
-                if not back.completed:
-                    console.print(f"[red]could not return to the start pose: {back.reason}[/red]")
+                if i == len(trials) - 1 or not back_to_start(spec.name):
                     break
             runtime.safe_stop()          # the orderly end: robot holds, crane zeroed then disabled
     except KeyboardInterrupt:
@@ -330,8 +337,9 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
                       f"({o.cycles} cycles, {o.late_wakeups} late wake-ups)")
     if recorder is None:
         return 1
-    return report(out, console, wall_s, sum(t.trapezoid.duration_s for t in trials), realtime,
-                  interrupted=stop_requested["signal"] is not None)
+    # the trials' own real time: every attempt that ran (a re-run after a stall is trial time too)
+    trial_time_s = sum(o.duration_s for o in outcomes) if outcomes else sum(t.trapezoid.duration_s for t in trials)
+    return report(out, console, wall_s, trial_time_s, realtime, interrupted=stop_requested["signal"] is not None)
 
 
 def report(out: Path, console, wall_s: float, trial_time_s: float, realtime: dict, interrupted: bool) -> int:
