@@ -492,7 +492,6 @@ class _Derived:
 
 
 def _derive(rec: Recording, window_ns: int) -> _Derived:
-    cyc = rec.array("/control/cycle")
     udp_tx, can_tx = rec.array("/wire/udp/tx"), rec.array("/wire/can/tx")
     iiwa_rx, crane_rx = rec.array("/emulator/iiwa/wire_rx"), rec.array("/emulator/crane/wire_rx")
     udp_lat = match_latency_ns(udp_tx["t_ns"], udp_tx["digest"], iiwa_rx["t_ns"], iiwa_rx["digest"], window_ns)
