@@ -38,6 +38,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="iiwa state period: stock 36 ms, fast 4 ms")
     parser.add_argument("--method", choices=("euler", "tustin"), default="euler", help="controller discretisation")
     parser.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO / mlockall")
+    parser.add_argument("--emulator-realtime", action="store_true",
+                        help="also run the emulators' device loops under SCHED_FIFO (below the control loop): "
+                             "steadier device timing under load, but here it made the control loop's own "
+                             "wake-ups late at times, so it is off by default")
     parser.add_argument("--stall-retries", type=int, default=1, metavar="N",
                         help="run a trial again (at most N times) when the platform stalled its loop for at least "
                              "--stall-threshold-ms; every attempt is recorded and reported (default 1)")
@@ -238,7 +242,7 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
         if target.emulated:
             console.print(f"starting emulators {', '.join(EMULATORS)} on bench {backplane.bench!r} (loopback)")
             emulators = EmulatorSet(backplane, EMULATORS, _emulator_args(args, target), log_dir=out / "emulator-logs",
-                                    realtime_priority=None if args.no_realtime else EMULATOR_RT_PRIORITY)
+                                    realtime_priority=EMULATOR_RT_PRIORITY if args.emulator_realtime else None)
             emulators.start(timeout_s=30.0)
             console.print(f"emulators alive after {time.monotonic() - t_start:.1f} s")
             from rcbench.protocols.backplane import open_session
