@@ -103,7 +103,7 @@ def test_rated_speeds_are_validated():
     with pytest.raises(ValueError, match="hoist"):
         CraneClient("virtual:crane-test-client-rated", RatedSpeeds(0.5, 0.5, 0.0))
     with pytest.raises(ValueError):
-        CraneClient("udp_multicast:10.0.0.1:43250")
+        CraneClient("udp_multicast:127.0.0.9:43250")
 
 
 def test_poll_decodes_filters_and_counts(pair):

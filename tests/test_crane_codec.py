@@ -269,7 +269,7 @@ def test_channel_specs_parse():
 
 
 @pytest.mark.parametrize("spec", [
-    "", "can0", "pcan:PCAN_USBBUS1", "udp_multicast:224.0.0.1:43201", "udp_multicast:10.0.0.1:43201",
+    "", "can0", "pcan:PCAN_USBBUS1", "udp_multicast:224.0.0.1:43201", "udp_multicast:127.0.0.9:43201",
     "udp_multicast:239.1.2.3", "udp_multicast:239.1.2.3:http", "udp_multicast:239.1.2.3:80",
     "udp_multicast:239.1.2.3:43201:0", "udp_multicast:ff15::1:43201", "socketcan:", "socketcan:can0 x",
     "virtual:", "virtual:a/b",

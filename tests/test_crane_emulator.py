@@ -354,7 +354,7 @@ def test_packaged_toml_is_the_dataclass_default_and_rated_speeds_match_the_proto
     ("[plc]\ncommand_period = 0.01\n", "plc.command_period"),
     ("[plc]\ncommand_period_s = -0.01\n", "plc.command_period_s"),
     ("[plc]\nwatchdog_periods = 2.5\n", "plc.watchdog_periods"),
-    ("[plc]\nchannel = 'udp_multicast:10.1.1.1:43200'\n", "239.0.0.0/8"),
+    ("[plc]\nchannel = 'udp_multicast:127.0.0.9:43200'\n", "239.0.0.0/8"),
     ("[axes.trolley]\ntau_c_s = 0\n", "axes.trolley.tau_c_s"),
     ("[axes.gantry]\ntau_c_s = 0.1\n", "axes.gantry"),
     ("[axes.hoist]\nmin_m = 5.0\n", "axes.hoist"),
