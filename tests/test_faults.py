@@ -615,8 +615,7 @@ def test_can_link_cut_live_stops_on_the_lost_crane_status_and_the_plc_latches_it
         crane_events = run.rec.json["/emulator/crane/events"]
         applied = [e for e in crane_events if e["message"].startswith("faults changed")]
         fault_ns = applied[-1]["timestamp"]["sec"] * 10**9 + applied[-1]["timestamp"]["nsec"]
-        # /wire/can/rx holds the time the loop read a frame (<= one period after the bus stamp the
-        # supervisor judges by)
+        # /wire/can/rx holds the bus (kernel) stamp, the same one the supervisor judges by
         last_status_ns = max(t for t, _ in _status_frames(run) if t < stop_ns)
         silence_ns = stop_ns - last_status_ns
         assert CRANE_STATUS_TIMEOUT_NS - PERIOD_NS < silence_ns <= CRANE_STATUS_TIMEOUT_NS + PERIOD_NS + REACTION_GRACE_NS
@@ -624,7 +623,7 @@ def test_can_link_cut_live_stops_on_the_lost_crane_status_and_the_plc_latches_it
         trips = [m["message"] for m in crane_events if m["message"].startswith("fault latched: no valid command")]
         assert trips, "the PLC's own watchdog latched (no valid command for 3 command periods)"
         since_ms = float(trips[0].split("no valid command for ")[1].split(" ms")[0])
-        assert 30.0 < since_ms < 60.0       # its watchdog (30 ms), judged on its 1 ms tick
+        assert 30.0 <= since_ms < 60.0      # its watchdog (> 30 ms, printed to 0.1 ms), on its 1 ms tick
         run.marks["stop_to_crane_disabled_ms"] = round(assert_crane_zeroed_then_disabled(run, int(stops["t_ns"][0])), 1)
         run.marks.update(fault_to_stop_ms=round((stop_ns - fault_ns) / 1e6, 1),
                          status_silence_ms=round(silence_ns / 1e6, 1), plc_watchdog_after_ms=since_ms)
