@@ -168,12 +168,16 @@ def _check_finite(values: Sequence[float], names: Sequence[str], what: str) -> N
             raise IiwaDecodeError(f"iiwa {what}: field {name} is not finite ({value!r})", "non_finite", name)
 
 
+def _refuse_nonfinite(values: Sequence[float], names: Sequence[str], what: str) -> None:
+    for value, name in zip(values, names):
+        if not math.isfinite(value):
+            raise ValueError(f"iiwa {what}: refusing to encode non-finite {name} ({value!r})")
+
+
 def encode_command(pose: CartesianPose) -> bytes:
     """48 bytes for ``pose``; raises ``ValueError`` naming the field if any value is not finite."""
     values = pose.as_tuple()
-    for value, name in zip(values, COMMAND_FIELDS):
-        if not math.isfinite(value):
-            raise ValueError(f"iiwa command: refusing to encode non-finite {name} ({value!r})")
+    _refuse_nonfinite(values, COMMAND_FIELDS, "command")
     return COMMAND_STRUCT.pack(*values)
 
 
@@ -187,9 +191,7 @@ def decode_command(payload: bytes | bytearray | memoryview) -> CartesianPose:
 
 def encode_state(state: IiwaState) -> bytes:
     values = state.as_tuple()
-    for value, name in zip(values, STATE_FIELDS):
-        if not math.isfinite(value):
-            raise ValueError(f"iiwa state: refusing to encode non-finite {name} ({value!r})")
+    _refuse_nonfinite(values, STATE_FIELDS, "state")
     return STATE_STRUCT.pack(*values)
 
 

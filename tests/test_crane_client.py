@@ -17,6 +17,7 @@ import time
 import can
 import pytest
 
+from crane_reference import sealed
 from rcbench.harness.crane_client import CraneClient, SentFrame
 from rcbench.protocols import crane as proto
 from rcbench.protocols.backplane import WIRE_EVENT, BackplaneConfig, open_session, payload_digest
@@ -25,17 +26,8 @@ from rcbench.protocols.crane import CraneState, FaultBits, LimitBits, RatedSpeed
 _channels = itertools.count()
 
 
-def ref_crc8(data: bytes) -> int:
-    crc = 0xFF
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
 
 
-def sealed(body7: bytes) -> bytes:
-    return body7 + bytes([ref_crc8(body7)])
 
 
 def status_bytes(state: int, faults: int = 0, counter: int = 0) -> bytes:

@@ -14,25 +14,15 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from crane_reference import ref_crc8, sealed
 from rcbench.protocols import crane as proto
 from rcbench.protocols.canbus import (DEFAULT_CHANNEL_SPEC, ChannelSpec, open_bus, parse_channel_spec)
 from rcbench.protocols.crane import (CraneCommand, CraneFrameError, CranePosition, CraneState, CraneStatus,
                                      FaultBits, LimitBits)
 
 
-def ref_crc8(data: bytes) -> int:
-    """Bitwise CRC-8/SAE-J1850: poly 0x1D, init 0xFF, no reflection, xorout 0xFF."""
-    crc = 0xFF
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
 
 
-def sealed(body7: bytes) -> bytes:
-    assert len(body7) == 7
-    return body7 + bytes([ref_crc8(body7)])
 
 
 def int24_le(value: int) -> bytes:

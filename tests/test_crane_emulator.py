@@ -19,6 +19,7 @@ from dataclasses import replace
 import can
 import pytest
 
+from crane_reference import ref_crc8
 from rcbench.emulators.base import TRUTH_PERIOD_S
 
 from rcbench.emulators.crane import AxisConfig, AxisDrive, CraneConfig, CraneEmulator, load_config
@@ -28,13 +29,6 @@ from rcbench.protocols.backplane import TROLLEY_POSITION, WIRE_EVENT, BackplaneC
 from rcbench.protocols.crane import CraneState, FaultBits, LimitBits, WireVerdict
 
 
-def ref_crc8(data: bytes) -> int:
-    crc = 0xFF
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
 
 
 def command_bytes(trolley: int = 0, bridge: int = 0, hoist: int = 0, enable: bool = True, counter: int = 0,
