@@ -21,7 +21,7 @@ class Figure:
     name: str                         # what is measured, for the table
     value: float | None               # None: not measured in this run (the note says why)
     unit: str
-    target: float | None = None       # SPEC 8 (or suite) target, if there is one
+    target: float | None = None       # design.md §9 (or suite) target, if there is one
     comparator: str = "<="            # "<=", ">=", "=="
     target_source: str = ""           # where the target comes from
     baseline: float | None = None     # the same quantity for the baseline, measured in the same run
@@ -142,3 +142,52 @@ def percentiles_us(x_ns) -> dict[str, float | int]:
     us = x / 1e3
     return {"n": len(us), "p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
             "max": float(us.max())}
+
+
+class MachineLoad:
+    """What the whole machine did while a bench ran, from ``/proc/stat`` and this process tree's own CPU
+    time: cores busy on average, how much of that was this bench, how much other processes (the
+    benchmarks share the machine: a figure measured beside other work says so), and the host's steal."""
+
+    def __enter__(self) -> "MachineLoad":
+        self._t0, self._proc0, self._own0 = _now(), _proc_stat(), _own_cpu_s()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.result = self.measure()
+
+    def measure(self) -> dict[str, float]:
+        wall = max(_now() - self._t0, 1e-9)
+        proc = [b - a for a, b in zip(self._proc0, _proc_stat())]
+        hz = os.sysconf("SC_CLK_TCK")
+        busy = (sum(proc) - proc[3] - proc[4]) / hz          # everything but idle and iowait
+        steal = proc[7] / hz if len(proc) > 7 else 0.0
+        own = _own_cpu_s() - self._own0
+        return {"wall_s": wall, "busy_cores": busy / wall, "own_cores": own / wall,
+                "other_cores": max(0.0, (busy - own - steal) / wall), "steal_pct": 100.0 * steal / max(sum(proc) / hz, 1e-9)}
+
+    def text(self) -> str:
+        r = getattr(self, "result", None) or self.measure()
+        return (f"machine during the run: {r['busy_cores']:.2f} of {os.cpu_count()} cores busy, "
+                f"{r['other_cores']:.2f} by other processes, steal {r['steal_pct']:.1f} %")
+
+
+def _now() -> float:
+    import time
+
+    return time.monotonic()
+
+
+def _proc_stat() -> list[int]:
+    try:
+        with open("/proc/stat") as f:
+            return [int(x) for x in f.readline().split()[1:]]
+    except OSError:
+        return [0] * 8
+
+
+def _own_cpu_s() -> float:
+    import resource
+
+    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime

@@ -1,4 +1,4 @@
-"""One-way latencies at the real rates (SPEC 7 "Latency and timing", SPEC 8), each beside a bare-socket
+"""One-way latencies at the real rates (design.md §2.5, §9), each beside a bare-socket
 baseline measured in the same run.
 
 All processes of a host share CLOCK_MONOTONIC, so a send stamp of one process minus a receive stamp
@@ -63,7 +63,7 @@ UDP_BASE = 36000                      # iiwa command +2, state +8; bare peer +10
 CAN_PORT = 43600
 LOOP_PERIOD_S = 0.002
 COMMAND_EVERY = 2                     # 4 ms: 250 Hz, as the trial loop at period_s = 0.004
-CAN_EVERY = 5                         # 10 ms: the crane command period (SPEC 4.2)
+CAN_EVERY = 5                         # 10 ms: the crane command period (design.md §2.3)
 WARMUP_S = 1.0                        # sends in the first second are not counted (routes settle)
 STATE_PERIOD_S = {"stock": 0.036, "fast": 0.004}
 _SEQ = struct.Struct("<qq")           # seq, send stamp (monotonic ns)
@@ -523,7 +523,7 @@ def _fmt(x: float | None) -> str:
 
 def figures(result: BenchResult, phases: dict[str, dict], pairs: dict[str, dict]) -> None:
     udp_t, can_t = _suite_limit_us("udp_latency_p99_ms"), _suite_limit_us("can_latency_p99_ms")
-    src = "suite TOML udp/can_latency_p99_ms (spec 8: 2 ms end-to-end budget)"
+    src = "suite TOML udp/can_latency_p99_ms (design.md §9: 2 ms end-to-end budget)"
 
     def add_three(key: str, label: str, d: dict, base: dict | None, base_label: str, target: float | None,
                   note: str = "") -> None:

@@ -1,4 +1,4 @@
-"""Recorder cost on the control thread per cycle (SPEC 8: <= 10 µs median), against a baseline that
+"""Recorder cost on the control thread per cycle (design.md §9: <= 10 µs median), against a baseline that
 writes the MCAP in the control thread itself (mcap.Writer.add_message, zstd chunks).
 
 Per cycle, as the trial runtime does at the fast state profile: one UDP command sent, one state
@@ -39,7 +39,7 @@ def _cycle_values(k, t):
 
 
 def _wait(deadline_ns: int, spin: bool) -> None:
-    """Sleep until the deadline; ``spin``: as the control loop does (SPEC 8), sleep until 300 µs before
+    """Sleep until the deadline; ``spin``: as the control loop does (design.md §9), sleep until 300 µs before
     and spin the rest, which keeps the core awake (a plain sleep lets it idle and cool its caches)."""
     if spin:
         left = deadline_ns - time.monotonic_ns() - 300_000
@@ -179,7 +179,7 @@ def main() -> None:
         what = "sleep-then-spin loop" if loop == "spin" else "plain sleep loop, context"
         out.add(Figure(f"recorder.{loop}.median_us", f"recorder cost per cycle, median ({what})",
                        float(np.median(r) / 1e3), "µs", 10.0 if loop == "spin" else None,
-                       target_source="spec 8" if loop == "spin" else "", baseline=float(np.median(b) / 1e3),
+                       target_source="design.md §9" if loop == "spin" else "", baseline=float(np.median(b) / 1e3),
                        baseline_label=label, note=f"{args.cycles} cycles at {args.period_ms:g} ms, 4-5 messages each"),
                 Figure(f"recorder.{loop}.p99_us", f"recorder cost per cycle, p99 ({what})",
                        float(np.percentile(r, 99) / 1e3), "µs", baseline=float(np.percentile(b, 99) / 1e3),

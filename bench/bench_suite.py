@@ -1,5 +1,5 @@
 """The full shipped suite, run for real: wall time and overhead, loop timing, recorder cost in place and
-force -> crane-command latency over the whole suite (SPEC 8).
+force -> crane-command latency over the whole suite (design.md §9).
 
 Each run is ``python -m rcbench trials --suite S --out DIR --bench bench-suite-N --base-port ...`` on this
 bench's ports, started as a subprocess and timed from launch to exit (what a user waits for: Python
@@ -13,10 +13,11 @@ start-up, emulators, trials, report).  Its figures come from its own recording
 * wake error p50/p99/max over every control cycle of the suite (trials, moves and holds; target p99
   <= 50 µs), compute overruns (target 0), platform stalls (late wake-ups / preemption, not counted as
   overruns: see harness/runtime.py);
-* force -> crane latency: the crane's kernel receive stamp of each CAN command minus the wake time of the
-  cycle that produced it (as ``rcbench analyze``; target p99 <= 2 ms).  Beside it, for context, the age of
-  the force at the crane: the same receive stamp minus the kernel arrival of the newest state datagram
-  that cycle had (includes waiting for the loop's next wake);
+* force -> crane latency (``bench/_force_to_crane.py``): from the world's contact-force sample (its own
+  stamp) that a state datagram carried to the PLC's kernel receipt of the first CAN command computed
+  from it, per state datagram in contact during the trials (target p99 <= 2 ms), with the hops between;
+  beside it the same from every world sample in contact (adds the wait for the next state), and the
+  cycle wake -> PLC receipt that ``rcbench analyze`` judges, named as such;
 * recorder cost on the control thread, in place: the child process wraps the Recorder's control-thread
   methods (cycle, timing, wire, log) with ``perf_counter_ns`` and sums them per cycle (the timing record
   closes a cycle).  The wrapper adds one timer read (~0.1 µs) per call; nothing else differs from
@@ -48,7 +49,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _benchfig import BenchResult, Figure, emit, log  # noqa: E402
+from _benchfig import BenchResult, Figure, MachineLoad, emit, log  # noqa: E402
+from _force_to_crane import force_to_crane, iiwa_truth  # noqa: E402
 
 SCRIPT = "bench/bench_suite.py"
 ZENOH_BASE, UDP_BASE, CAN_BASE = 17850, 36100, 43610
@@ -125,7 +127,7 @@ def suite_text_for(config: RunConfig, source_text: str) -> str:
 
 
 def run_one(config: RunConfig, index: int, suite_source: str, trials: list[str], work: Path) -> dict:
-    from rcbench.harness.analysis import analyze, load_recording, match_latency_ns, platform_stalls
+    from rcbench.harness.analysis import analyze, load_recording, platform_stalls
 
     out = work / config.name
     out.mkdir(parents=True, exist_ok=True)
@@ -142,7 +144,7 @@ def run_one(config: RunConfig, index: int, suite_source: str, trials: list[str],
     log(f"[suite] {config.name}: python -m rcbench {' '.join(argv)}")
     load_before = " ".join(f"{x:.2f}" for x in os.getloadavg())     # how quiet the machine was
     console = out / "console.log"
-    with console.open("wb") as f:
+    with console.open("wb") as f, MachineLoad() as load:
         t_launch = time.monotonic_ns()
         proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, timeout=900, check=False)
         t_exit = time.monotonic_ns()
@@ -151,7 +153,7 @@ def run_one(config: RunConfig, index: int, suite_source: str, trials: list[str],
     if not (out / "trials.mcap").exists():
         tail = console.read_text(errors="replace")[-3000:]
         raise RuntimeError(f"{config.name}: no recording; console tail:\n{tail}")
-    rec = load_recording(out / "trials.mcap")
+    rec = load_recording(out / "trials.mcap", None)      # every topic: the force samples, the iiwa's ticks
     result = analyze(rec)
     attempts = [t for t in result.trials if t.t_start_ns > 0 and t.spec is not None]
     measured = [(t.t_end_ns - t.t_start_ns) / 1e9 for t in attempts]
@@ -171,64 +173,39 @@ def run_one(config: RunConfig, index: int, suite_source: str, trials: list[str],
     def us(d: dict) -> dict:
         return {k: (v * 1e3 if k != "n" else v) for k, v in d.items()}
 
-    # Force -> crane: only CAN commands a control cycle sent (between its wake and the end of its compute);
-    # the frames of connect(), safe_stop() and reenable_crane() have no producing cycle.
-    # (analysis.timing["force_to_crane_ms"] matches every frame to the last wake before it.)
-    wake_t = tim["wake_ns"].astype(np.int64)
-    can_tx, crane_rx = rec.array("/wire/can/tx"), rec.array("/emulator/crane/wire_rx")
-    lat = match_latency_ns(can_tx["t_ns"], can_tx["digest"], crane_rx["t_ns"], crane_rx["digest"],
-                           int(result_window_s(rec) * 1e9))
-    idx = np.searchsorted(wake_t, can_tx["t_ns"], "right") - 1
-    i = np.maximum(idx, 0)
-    in_cycle = (idx >= 0) & (can_tx["t_ns"] <= wake_t[i] + tim["compute_ns"][i].astype(np.int64))
-    ok = in_cycle & (lat >= 0)
-    f2c = (can_tx["t_ns"] + lat - wake_t[i])[ok].astype(np.float64) / 1e6
-    f2c_stats = _stats(f2c) | {"outside_cycles": int(np.count_nonzero(~in_cycle)),
-                               "unmatched": int(np.count_nonzero(in_cycle & (lat < 0)))}
-    # ... and, for context, the force's age there: minus the kernel arrival of the newest state at that wake
-    rx_t = np.sort(rec.column("/wire/udp/rx", "t_ns"))
-    j = np.searchsorted(rx_t, wake_t[i], "right") - 1
-    ok_age = ok & (j >= 0)
-    age = (can_tx["t_ns"] + lat - rx_t[np.maximum(j, 0)])[ok_age].astype(np.float64) / 1e6
-    force_age = _stats(age)
+    # Force -> crane, from the world's contact-force sample to the PLC's receipt (bench/_force_to_crane.py)
+    f2c = force_to_crane(rec, iiwa_truth(out / "trials.mcap"), int(result_window_s(rec) * 1e9))
     cost = np.load(cost_path) if cost_path.exists() else np.zeros(0)
     recorder = ({"n": len(cost), "median_us": float(np.median(cost) / 1e3),
                  "p99_us": float(np.percentile(cost, 99) / 1e3), "max_us": float(cost.max() / 1e3)}
                 if len(cost) else {"n": 0})
+    deciding = list({t.name.split("#")[0]: t for t in result.trials}.values())   # the last attempt decides
     failures = [f"{t.name}: {c.name} {c.measured if c.measured is None else round(c.measured, 4)} {c.unit}"
-                for t in result.trials if not t.superseded for c in t.failures()]
-    failures += [f"{t.name}: {t.stop_reason}" for t in result.trials if not t.superseded and t.stop_reason]
+                for t in deciding for c in t.failures()]
+    failures += [f"{t.name}: {t.stop_reason}" for t in deciding if t.stop_reason]
     not_run = [t.name for t in result.trials if t.t_start_ns == 0]
     failures += [f"{name}: not run (the suite stopped before it)" for name in not_run]
     d = {
         "run": config.name, "profile": config.profile, "period_s": rec.suite.period_s, "exit_code": proc.returncode,
         "passed": result.passed, "failures": failures, "wall_s": wall_s, "trials_s": trial_time_s,
         "trials_measured_s": measured_s, "attempts": len(attempts),
-        "reruns": sum(1 for t in attempts if t.superseded), "overhead_s": wall_s - trial_time_s,
-        "complete": not not_run and all(t.complete and not t.stop_reason for t in attempts if not t.superseded),
+        "reruns": len(attempts) - len({t.name.split("#")[0] for t in attempts}), "overhead_s": wall_s - trial_time_s,
+        "complete": not not_run and all(t.complete and not t.stop_reason for t in deciding),
         "overhead_parts": overhead, "wake_error_us": us(tm["wake_error_ms"]), "compute_us": us(tm["compute_ms"]),
-        "overruns": tm["overruns"]["n"], "platform_stalls": stalls, "force_to_crane_ms": f2c_stats,
-        "force_to_crane_ms_analysis": tm["force_to_crane_ms"],
-        "force_age_at_crane_ms": force_age, "udp_latency_ms": tm["udp_latency_ms"],
+        "overruns": tm["overruns"]["n"], "platform_stalls": stalls, "force_to_crane_ms": f2c,
+        "force_to_crane_ms_analysis": tm["force_to_crane_ms"], "udp_latency_ms": tm["udp_latency_ms"],
         "can_latency_ms": tm["can_latency_ms"], "state_inter_arrival_ms": tm.get("state_inter_arrival_ms", {}),
         "recorder_cost": recorder, "recording": str(out / "trials.mcap"), "command": "python -m rcbench " + " ".join(argv),
-        "load_average_before": load_before,
+        "load_average_before": load_before, "machine_load": load.result, "machine_load_text": load.text(),
     }
     if proc.returncode != 0:
         d["console_tail"] = console.read_text(errors="replace")[-1500:]
     log(f"[suite] {config.name}: {'PASS' if result.passed else 'FAIL'}; trials {trial_time_s:.1f} s, overhead "
         f"{d['overhead_s']:.1f} s {overhead}; wake p99 {d['wake_error_us'].get('p99', float('nan')):.1f} µs; "
-        f"overruns {d['overruns']}; stalls {stalls}; recorder {recorder}; f2c {d['force_to_crane_ms']}")
+        f"overruns {d['overruns']}; stalls {stalls}; recorder {recorder}; f2c {f2c}")
     if failures:
         log(f"[suite] {config.name}: failing: {failures}")
     return d
-
-
-def _stats(x_ms: np.ndarray) -> dict:
-    if len(x_ms) == 0:
-        return {"n": 0}
-    return {"n": len(x_ms), "p50": float(np.percentile(x_ms, 50)), "p99": float(np.percentile(x_ms, 99)),
-            "max": float(x_ms.max())}
 
 
 def result_window_s(rec) -> float:
@@ -247,37 +224,58 @@ def figures(result: BenchResult, runs: list[dict]) -> None:
         stalls = r["platform_stalls"]
         result.add(
             Figure(f"suite.{n}.wall_s", f"suite {n}: wall time (launch → exit)", r["wall_s"], "s", command=cmd,
-                   note=f"{'PASS' if r['passed'] else 'FAIL: ' + '; '.join(r['failures'])[:200]}"),
+                   note=f"{'PASS' if r['passed'] else 'FAIL: ' + '; '.join(r['failures'])[:200]}; "
+                        f"{r['machine_load_text']} (the bench's own processes included)"),
             Figure(f"suite.{n}.trials_s", f"suite {n}: trials' own real time", r["trials_s"], "s", command=cmd,
                    note=f"{r['attempts']} attempts, {r['reruns']} re-run(s) after a platform stall"),
             # an aborted suite's overhead says nothing about the target: no verdict then
             Figure(f"suite.{n}.overhead_s", f"suite {n}: overhead beyond the trials", r["overhead_s"], "s",
-                   10.0 if r["complete"] else None, target_source="spec 8", command=cmd,
+                   10.0 if r["complete"] else None, target_source="design.md §9", command=cmd,
                    note=("" if r["complete"] else "suite did not run to the end, not comparable: ") +
                         "start-up {startup_s:.1f} + approach {approach_s:.1f} + between {between_trials_s:.1f} + "
                         "end {end_s:.1f} s".format(**parts)),
             Figure(f"suite.{n}.wake_p99_us", f"suite {n}: loop wake error p99 ({r['period_s'] * 1e3:g} ms)",
-                   wake.get("p99"), "µs", 50.0, target_source="spec 8", command=cmd,
+                   wake.get("p99"), "µs", 50.0, target_source="design.md §9", command=cmd,
                    note=f"p50 {wake.get('p50', 0):.1f}, max {wake.get('max', 0):.0f} µs over {wake.get('n', 0)} cycles"),
             Figure(f"suite.{n}.overruns", f"suite {n}: compute overruns", float(r["overruns"]), "", 0.0,
-                   target_source="spec 8", command=cmd),
+                   target_source="design.md §9", command=cmd),
             Figure(f"suite.{n}.platform_stalls", f"suite {n}: platform stalls (not overruns)",
                    float(stalls["cycles"]), "cycles", command=cmd, note=f"longest {stalls['max_ms']:.2f} ms"),
             Figure(f"suite.{n}.recorder_median_us", f"suite {n}: recorder cost per cycle, median (in place)",
-                   rc.get("median_us"), "µs", 10.0, target_source="spec 8", command=cmd,
+                   rc.get("median_us"), "µs", 10.0, target_source="design.md §9", command=cmd,
                    note=f"p99 {rc.get('p99_us', 0):.1f}, max {rc.get('max_us', 0):.0f} µs over {rc.get('n', 0)} cycles"),
         )
+        f2c_figures(result, n, r["force_to_crane_ms"], cmd)
+
+
+def f2c_figures(result: BenchResult, n: str, f2c: dict, cmd: str) -> None:
+    """Force -> crane: from the world's sample (the design.md §9 figure), every sample, and the cycle wake."""
+    rows = (("from_sample", "force → crane command, world's contact-force sample → PLC receipt", 2.0),
+            ("any_sample", "force → crane command, any world sample in contact (incl. the wait for the next "
+                           "state) → PLC receipt", None),
+            ("cycle_wake_to_plc", "crane command, cycle wake → PLC receipt (what `rcbench analyze` judges)", None))
+    for key, name, target in rows:
+        d = f2c.get(key, {})
         for stat in ("p50", "p99", "max"):
-            v = f2c.get(stat)
-            result.add(Figure(f"suite.{n}.force_to_crane_{stat}_ms", f"suite {n}: force → crane command {stat}", v,
-                              "ms", 2.0 if stat == "p99" else None, target_source="spec 8" if stat == "p99" else "",
-                              command=cmd, note=(f"{f2c.get('n', 0)} CAN commands sent by a cycle; {f2c.get('outside_cycles', 0)} "
-                                                 f"sent outside cycles excluded") if stat == "p99" else ""))
-        age = r["force_age_at_crane_ms"]
-        result.add(Figure(f"suite.{n}.force_age_p99_ms", f"suite {n}: force age at the crane p99 (context)",
-                          age.get("p99"), "ms", command=cmd,
-                          note=f"p50 {age.get('p50', 0):.2f} ms: state arrival → crane receive, includes the wait "
-                               f"for the next wake"))
+            note = ""
+            if stat == "p99":
+                note = d.get("why", "") or _f2c_note(key, d)
+            result.add(Figure(f"suite.{n}.f2c.{key}.{stat}_ms", f"suite {n}: {name}, {stat}", d.get(stat), "ms",
+                              target if stat == "p99" else None, target_source="design.md §9" if target and stat == "p99"
+                              else "", command=cmd, note=note))
+
+
+def _f2c_note(key: str, d: dict) -> str:
+    if key == "from_sample":
+        hops = d.get("hops_p50_ms", {})
+        hop_text = " + ".join(f"{k.replace('_', ' ')} {v:.2f}" for k, v in hops.items() if v is not None)
+        return (f"{d.get('n', 0)} state datagrams in contact during trials (of {d.get('states_in_trials', 0)}; "
+                f"{d.get('not_in_contact', 0)} out of contact, {d.get('sample_unknown', 0)} with the sample "
+                f"unknown); p50 per hop, ms: {hop_text}")
+    if key == "any_sample":
+        return f"{d.get('n', 0)} world samples (1 kHz) in contact during trials"
+    return (f"{d.get('n', 0)} CAN commands sent by a cycle; {d.get('outside_cycles', 0)} sent outside cycles "
+            f"excluded; {d.get('lost', 0)} never received")
 
 
 def main() -> int:

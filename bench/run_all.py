@@ -1,17 +1,17 @@
-"""Run every benchmark in sequence and print one Markdown table of their figures (SPEC 8).
+"""Run every benchmark in sequence and print one Markdown table of their figures (design.md §9).
 
-Runs simulate, loop, recorder, analyze, latency and suite (``bench/bench_*.py --json``; their progress
+Runs simulate, loop, recorder, analyze, latency, suite and load (``bench/bench_*.py --json``; their progress
 goes to stderr), collects the figures from their JSON and prints: figure | measured | target |
 baseline (same run) | command to reproduce, then the machine (CPU model, cores, kernel, Python, load).
 
-Where a bench has no baseline of its own but another bench of the same invocation measured one, it is
-filled in and labelled so: the suite's wake error beside the naive ``time.sleep`` loop of bench_loop,
-the suite's in-place recorder cost beside bench_recorder's in-thread MCAP writer.
+A baseline is only ever one measured by the same bench, in the same run, under the same conditions as
+the figure beside it; no figure borrows another bench's baseline (the suite's wake error is not set
+beside bench_loop's idle-machine naive loop, nor its in-place recorder cost beside bench_recorder's).
 
     .venv/bin/python bench/run_all.py [--quick] [--only loop,latency] [--out bench-results.md]
 
-``--quick`` skips the slow ones (analyze: generating the 1-hour file takes ~3 minutes; suite: three
-full suite runs, ~4 minutes) and shortens loop, recorder and latency.  The whole set takes ~12 minutes.
+``--quick`` skips the slow ones (analyze: generating the 1-hour file takes ~8 minutes; suite: three
+full suite runs, ~4 minutes) and shortens loop, recorder and latency.  The whole set takes ~25 minutes.
 The figures are only as quiet as the machine: run it with nothing else going on.
 """
 
@@ -40,38 +40,24 @@ class Bench:
 
 
 BENCHES = (
-    Bench("simulate", "bench_simulate.py", ("--repeat", "5"), ("--repeat", "3")),
+    Bench("simulate", "bench_simulate.py", ("--repeat", "3"), ("--repeat", "1")),
     Bench("loop", "bench_loop.py", ("--seconds", "10"), ("--seconds", "3")),
     Bench("recorder", "bench_recorder.py", ("--cycles", "5000"), ("--cycles", "2000")),
     Bench("analyze", "bench_analyze.py", ("--hours", "1"), None),
     Bench("latency", "bench_latency.py", ("--seconds", "20", "--zenoh-seconds", "8"),
           ("--seconds", "5", "--zenoh-seconds", "3")),
     Bench("suite", "bench_suite.py", (), None),
+    # CPU and run-queue wait per bench process over the stock suite (one attempt per trial)
+    Bench("load", "_procload.py", ("--start", "8", "--window", "30", "--json", "--", sys.executable, "-m", "rcbench",
+                                   "trials", "--attempts", "1", "--no-figures", "--out", "runs/bench-load"),
+          ("--start", "8", "--window", "10", "--json", "--", sys.executable, "-m", "rcbench", "trials",
+           "--trial", "A", "--attempts", "1", "--no-figures", "--out", "runs/bench-load")),
 )
-
-def _cross_baselines(results: dict[str, dict]) -> None:
-    """Fill in baselines another bench of this invocation measured: the suite's wake error beside
-    bench_loop's naive sleep loop, its in-place recorder cost beside bench_recorder's in-thread writer."""
-    loop = results.get("loop", {}).get("details", {})
-    rec = results.get("recorder", {}).get("details", {})
-    for fig in results.get("suite", {}).get("figures", []):
-        if fig.get("baseline") is not None:
-            continue
-        key = fig["key"]
-        if key.endswith(".wake_p99_us"):
-            period = "1ms" if "-1ms" in key else "4ms"
-            naive = loop.get(f"naive_sleep_{period}")
-            if naive:
-                fig["baseline"] = naive["p99_us"]
-                fig["baseline_label"] = "naive time.sleep loop, bench_loop"
-        elif key.endswith(".recorder_median_us") and rec.get("spin"):
-            fig["baseline"] = rec["spin"]["baseline"]["median_us"]
-            fig["baseline_label"] = "mcap.Writer in-thread, bench_recorder"
-
 
 def run_bench(bench: Bench, quick: bool) -> dict:
     args = bench.quick_args if quick else bench.args
-    cmd = [sys.executable, str(HERE / bench.script), *args, "--json"]
+    # (a bench whose own arguments end in a command to run puts its --json before that command)
+    cmd = [sys.executable, str(HERE / bench.script), *args, *(() if "--json" in args else ("--json",))]
     print(f"\n=== {bench.name}: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
     t0 = time.monotonic()
     proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, check=False)   # stderr: the bench's progress
@@ -164,7 +150,6 @@ def main() -> int:
             skipped.append(bench.name)
             continue
         results[bench.name] = run_bench(bench, args.quick)
-    _cross_baselines(results)
     text = markdown(results, skipped, mach_start, machine())
     print(text)
     if args.out:

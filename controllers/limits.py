@@ -1,6 +1,6 @@
 """Velocity and force limits and force filtering: the last line between a controller and a wire.
 
-The controllers never emit a non-finite or out-of-limit command (SPEC 9): :class:`VelocityLimiter`
+The controllers never emit a non-finite or out-of-limit command (design.md §5): :class:`VelocityLimiter`
 saturates speed and acceleration and maps a non-finite request to zero (counted).
 """
 
@@ -42,19 +42,6 @@ class VelocityLimiter:
 
     def reset(self, v_mps: float = 0.0) -> None:
         self.last_mps = v_mps
-
-
-@dataclass(frozen=True)
-class ForceLimit:
-    """|F| above ``max_force_N`` is a limit violation (the supervisor stops the trial)."""
-
-    max_force_N: float
-
-    def __post_init__(self) -> None:
-        check_positive("max_force_N", self.max_force_N)
-
-    def exceeded(self, force_N: float) -> bool:
-        return not math.isfinite(force_N) or abs(force_N) > self.max_force_N
 
 
 class ForceFilter:

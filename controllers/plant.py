@@ -1,4 +1,4 @@
-"""Payload physics: the robot–payload–crane interaction (paper eq. 1–2, SPEC 2 and 5).
+"""Payload physics: the robot–payload–crane interaction (paper eq. 1–2, design.md §1 and §2.1).
 
 Pure maths, shared by the offline simulation and the plant emulator (no sockets, no clocks).
 

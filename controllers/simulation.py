@@ -60,7 +60,7 @@ PAPER_SIMULATION = SchemeParams(
     crane=AdmittanceParams(M=1.0, B=500.0, K=1000.0),
     K_e=500.0, tau_r_s=0.02, tau_c_s=0.1,
 )
-PAPER_SIMULATION_PROFILE = Trapezoid(v_peak_mps=0.1)   # SPEC default shape, 20 s
+PAPER_SIMULATION_PROFILE = Trapezoid(v_peak_mps=0.1)   # the default shape (design.md §1), 20 s
 #: The paper's section IV-B experiment (the acceptance suite's parameters).
 PAPER_EXPERIMENT = SchemeParams(
     robot=AdmittanceParams(M=10.0, B=1000.0, K=2000.0),

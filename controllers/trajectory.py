@@ -1,4 +1,4 @@
-"""Desired-velocity profiles.  The paper's trapezoid shape is not given; SPEC default: 1 s rest, 2 s ramp
+"""Desired-velocity profiles.  The paper's trapezoid shape is not given; the default (design.md §1): 1 s rest, 2 s ramp
 up, 6 s cruise, 2 s ramp down, rest to 20 s.  Every part is configurable."""
 
 from __future__ import annotations

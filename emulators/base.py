@@ -2,29 +2,34 @@
 
 An emulator is a :class:`Emulator` subclass that owns its explicit state and implements
 :meth:`Emulator.setup`, :meth:`Emulator.tick` and :meth:`Emulator.status`.  :meth:`Emulator.run` is the
-process's main loop: a fixed tick on absolute deadlines (late ticks are reported to ``tick`` through
-``now_ns``, so physics can sub-step), live fault updates from Zenoh, a status JSON a few times a second,
-and a clean shutdown on SIGINT/SIGTERM.  ``freeze`` keeps the process and its liveliness token alive
-but stops ticking, like a hung device.
+process's main loop, **event-driven**: it sleeps in ``select`` on the emulator's input file descriptors
+(:meth:`Emulator.wait_fds`: the UDP socket, the CAN bus) until one is readable or the emulator's next
+deadline (:meth:`Emulator.next_deadline_ns`: a cyclic frame, a timeout, a fault-delayed frame, the
+world's next integration) or the status deadline is due, then calls ``tick(now_ns)``, which drains its
+input *before* it judges its own timeouts.  No fixed-rate poll.  Live fault updates from Zenoh are read
+on every wake (at least every :data:`STATUS_PERIOD_S`), a status JSON a few times a second, and a clean
+shutdown on SIGINT/SIGTERM.  ``freeze`` keeps the process and its liveliness token alive but stops
+ticking, like a hung device.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import os
 import random
+import select
 import signal
 import time
 from abc import ABC, abstractmethod
 from typing import Any
 
-from rcbench.protocols.backplane import BackplaneConfig, open_session
+from rcbench.protocols.backplane import TELEMETRY_BATCH_S, BackplaneConfig, SampleBatch, open_session
 from rcbench.emulators.faults import FaultSettings
 
 STATUS_PERIOD_S = 0.2
-#: Truth telemetry (the emulator's internal state, for the recording) at 250 Hz: the physics topics the
-#: emulators couple through stay at the tick rate, but a 1 kHz truth stream per emulator would cost the
-#: recorder and the backplane more CPU than the 2-core bench can spare.
+#: Truth telemetry (the emulator's internal state, for the recording) at 250 Hz at most: a 1 kHz truth
+#: stream per emulator would cost the recorder and the backplane more CPU than the 2-core bench can spare.
 TRUTH_PERIOD_S = 0.004
 
 
@@ -53,14 +58,17 @@ class Emulator(ABC):
     name: str = "emulator"
 
     def __init__(self, backplane: BackplaneConfig, faults: FaultSettings | None = None,
-                 tick_s: float = 0.001, seed: int = 0) -> None:
+                 tick_s: float = 0.001, seed: int | None = None) -> None:
         if not (0.0 < tick_s <= 0.1):
             raise ValueError(f"{self.name}: tick_s must be in (0, 0.1] s, got {tick_s}")
         self.backplane = backplane
         self.keys = backplane.keys
         self.faults = faults or FaultSettings()
         self.tick_s = tick_s
-        self.rng = random.Random(seed)
+        # A fixed seed replays one loss/noise pattern in every run (Random(0) drops 7 % of its first 1000
+        # draws at a 5 % loss): by default each run draws its own, published in the status to replay it.
+        self.seed = seed if seed is not None else random.SystemRandom().randrange(2 ** 32)
+        self.rng = random.Random(self.seed)
         self.log = logging.getLogger(f"rcbench.emulators.{self.name}")
         self.session = None
         self._token = None
@@ -73,6 +81,7 @@ class Emulator(ABC):
         self.late_ticks = 0
         self.rejected_fault_updates = 0     # fault-key payloads that were not a valid update
         self._next_truth_ns = 0
+        self._batches: list[SampleBatch] = []
 
     # --- to implement ---------------------------------------------------------------------------
     @abstractmethod
@@ -104,10 +113,12 @@ class Emulator(ABC):
         self.setup()
         # The token last: a harness that sees it may rely on every socket and publisher being ready.
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
-        self.event("info", f"{self.name} emulator up", faults=self.faults.active)
+        self.event("info", f"{self.name} emulator up", faults=self.faults.active, seed=self.seed)
 
     def close(self) -> None:
         try:
+            for batch in self._batches:
+                batch.flush()
             self.teardown()
         finally:
             if self._token is not None:
@@ -130,13 +141,35 @@ class Emulator(ABC):
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
 
+    def wait_fds(self) -> list[int]:
+        """File descriptors whose readability wakes the loop (default none: deadlines only)."""
+        return []
+
+    def next_deadline_ns(self, now_ns: int) -> int:
+        """When the loop must call :meth:`tick` next even if no input arrives (monotonic ns).
+        Default: one ``tick_s`` after ``now_ns`` (a fixed tick, for emulators without deadlines)."""
+        return now_ns + int(self.tick_s * 1e9)
+
     def run(self, duration_s: float | None = None) -> int:
-        """Open, loop until stopped (or ``duration_s``), close.  Returns the process exit code."""
+        """Open, loop until stopped (or ``duration_s``), close.  Returns the process exit code.
+
+        With ``RCBENCH_PROFILE_DIR`` set, the loop runs under cProfile and leaves ``<name>.prof`` there
+        (where the loop thread's CPU time goes; ``python -m pstats``)."""
+        profile_dir = os.environ.get("RCBENCH_PROFILE_DIR")
+        if not profile_dir:
+            return self._run(duration_s)
+        import cProfile
+
+        profiler = cProfile.Profile(time.thread_time_ns, 1e-9)    # CPU time: waiting in select() costs none
+        try:
+            return profiler.runcall(self._run, duration_s)
+        finally:
+            profiler.dump_stats(os.path.join(profile_dir, f"{self.name}.prof"))
+
+    def _run(self, duration_s: float | None) -> int:
         self.open()
         try:
-            period_ns = int(self.tick_s * 1e9)
             start_ns = time.monotonic_ns()
-            deadline = start_ns
             next_status = start_ns
             end_ns = None if duration_s is None else start_ns + int(duration_s * 1e9)
             while not self._stop_requested:
@@ -147,23 +180,41 @@ class Emulator(ABC):
                 if not self.faults.freeze:
                     self.tick(now)
                     self.ticks += 1
+                for batch in self._batches:
+                    batch.flush_due(now)
                 if now >= next_status:
                     next_status = now + int(STATUS_PERIOD_S * 1e9)
                     self._publish_status(now)
-                deadline += period_ns
-                remaining = deadline - time.monotonic_ns()
-                if remaining > 0:
-                    time.sleep(remaining / 1e9)
-                else:
-                    self.late_ticks += 1
-                    if remaining < -10 * period_ns:   # far behind (e.g. stopped by a debugger): resync
-                        deadline = time.monotonic_ns()
+                self._wait(now, next_status, end_ns)
         finally:
             self.event("info", f"{self.name} emulator stopping", **self.status())
             self.close()
         return self._exit_code
 
+    def _wait(self, now_ns: int, next_status_ns: int, end_ns: int | None) -> None:
+        """Sleep until an input fd is readable or the next deadline (a frozen emulator: status only)."""
+        frozen = self.faults.freeze
+        deadline = next_status_ns if frozen else min(next_status_ns, self.next_deadline_ns(now_ns))
+        for batch in self._batches:
+            due = batch.next_due_ns()
+            if due is not None and due < deadline:
+                deadline = due
+        if end_ns is not None:
+            deadline = min(deadline, end_ns)
+        fds = [] if frozen else self.wait_fds()
+        timeout_s = max(0.0, (deadline - time.monotonic_ns()) / 1e9)
+        if fds:
+            select.select(fds, [], [], timeout_s)
+        elif timeout_s > 0.0:
+            time.sleep(timeout_s)
+
     # --- services for subclasses ----------------------------------------------------------------
+    def batch(self, publisher, period_s: float = TELEMETRY_BATCH_S) -> SampleBatch:
+        """A :class:`SampleBatch` on ``publisher``, flushed by the loop when due and at close."""
+        batch = SampleBatch(publisher, period_s)
+        self._batches.append(batch)
+        return batch
+
     def truth_due(self, now_ns: int) -> bool:
         """True once every :data:`TRUTH_PERIOD_S`: when to publish the truth telemetry."""
         if now_ns < self._next_truth_ns:
@@ -197,6 +248,7 @@ class Emulator(ABC):
 
     def _publish_status(self, now_ns: int) -> None:
         body = {"t_ns": now_ns, "emulator": self.name, "ticks": self.ticks, "late_ticks": self.late_ticks,
+                "cpu_s": round(time.process_time(), 3), "seed": self.seed,
                 "faults": self.faults.active, "rejected_fault_updates": self.rejected_fault_updates}
         body.update(self.status())
         self._status_pub.put(json.dumps(body, default=str))

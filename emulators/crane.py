@@ -1,4 +1,4 @@
-"""Crane PLC emulator (SPEC 4.2, 5): the CAN velocity interface of ``crane.dbc``, state machine,
+"""Crane PLC emulator (design.md §2.3, §2.1): the CAN velocity interface of ``crane.dbc``, state machine,
 watchdog and drive model, on any python-can channel (default udp_multicast, hop limit 0).
 
 What it does each 1 ms tick:
@@ -32,6 +32,7 @@ one-way latency a harness computes from them does not include this loop's 1 ms p
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import sys
@@ -45,8 +46,9 @@ from typing import Any
 from rcbench.emulators.base import Emulator
 from rcbench.emulators.faults import FaultSettings, WireFaults, add_fault_arguments, faults_from_args
 from rcbench.protocols import crane as proto
-from rcbench.protocols.backplane import (DEFAULT_BASE_PORT, DEFAULT_BENCH, TROLLEY_POSITION, WIRE_EVENT,
-                                         BackplaneConfig, payload_digest)
+from rcbench.protocols.backplane import (DEFAULT_BASE_PORT, DEFAULT_BENCH, DRIVE_SETPOINT, TROLLEY_POSITION,
+                                         WIRE_EVENT, WORLD_MEASUREMENT, BackplaneConfig, payload_digest,
+                                         split_world_measurement)
 from rcbench.protocols.canbus import DEFAULT_CHANNEL_SPEC, SPEC_HELP, open_bus, parse_channel_spec
 from rcbench.protocols.crane import (AXES, CraneCommand, CraneFrameError, CranePosition, CraneState, CraneStatus,
                                      FaultBits, LimitBits, WireVerdict)
@@ -57,9 +59,22 @@ STANDSTILL_MPS = 1e-3
 #: A tick later than this is not integrated as one step (e.g. after ``freeze``): the gap is skipped.
 MAX_STEP_S = 0.05
 #: Frames handled per tick at most, so a flood cannot starve the loop (the rest waits in the socket).
+#: A tick that stops at this cap has not drained its input, so it does not judge the watchdog: a PLC
+#: that was paused with frames queued reads them all before it decides that none came.
 MAX_RX_PER_TICK = 500
+#: ... but a flood that never drains does not silence the watchdog for ever: after this many
+#: consecutive undrained ticks it judges what it has read.
+MAX_UNDRAINED_TICKS = 100
 #: Rejected-frame events are rate-limited per verdict (the counters count every one).
 REJECT_EVENT_INTERVAL_NS = 1_000_000_000
+#: the drive set-point is repeated this often even when it did not change (a restarted world picks it up)
+SETPOINT_KEEPALIVE_S = 0.1
+#: how often the PLC tells the world its drive parameters (it also does at start)
+CONFIG_PERIOD_S = 0.5
+#: a drive measurement is extrapolated with its speed for at most this long (then held)
+MAX_EXTRAPOLATION_S = 0.05
+#: in STOPPING the PLC looks at the drives this often for standstill
+STANDSTILL_POLL_S = 0.01
 #: axis -> world coordinate it moves along
 AXIS_WORLD = {"trolley": "x", "bridge": "y", "hoist": "z"}
 
@@ -110,6 +125,7 @@ class CraneConfig:
     feedback_period_s: float = proto.POSITION_PERIOD_S
     boot_s: float = 0.2
     tick_s: float = 0.001
+    drive_dead_time_s: float = 0.005
     initial_position_m: dict[str, float] = field(default_factory=lambda: {"x": 0.57587, "y": 0.0, "z": 1.5})
     axes: dict[str, AxisConfig] = field(default_factory=_default_axes)
 
@@ -146,6 +162,12 @@ class CraneConfig:
     @property
     def watchdog_s(self) -> float:
         return self.watchdog_periods * self.command_period_s
+
+    def world_drive_config(self, instance: int) -> dict[str, Any]:
+        """What the world needs to move these drives (sent on :meth:`Keys.device_config`)."""
+        return {"instance": instance, "dead_time_s": self.drive_dead_time_s,
+                "start_m": {a: self.initial_position(a) for a in AXES},
+                "axes": {a: asdict(c) for a, c in self.axes.items()}}
 
     def with_tau_c(self, tau_c_s: float) -> "CraneConfig":
         return replace(self, axes={a: replace(c, tau_c_s=tau_c_s) for a, c in self.axes.items()})
@@ -281,6 +303,8 @@ class AxisDrive:
     def step(self, dt_s: float, target_mps: float) -> None:
         cfg = self.config
         self.cmd_mps = target_mps
+        if target_mps == 0.0 and self.setpoint_mps == 0.0 and self.v_mps == 0.0:
+            return                # at standstill and asked to stay: brake closed, nothing moves
         # A limit switch stops motion further into the limit; moving away is allowed.
         if (self.at_max and target_mps > 0.0) or (self.at_min and target_mps < 0.0):
             target_mps = 0.0
@@ -298,13 +322,30 @@ class AxisDrive:
 # --- the emulator ------------------------------------------------------------------------------------
 
 class CraneEmulator(Emulator):
+    """The PLC: CAN protocol, state machine and watchdog; the drives move in the world.
+
+    Event-driven: the loop wakes when a frame arrives on the bus (its fd) or a deadline is due (the
+    cyclic status and feedback frames, the watchdog, the boot time, a fault-delayed frame).  The speed
+    each drive is asked for goes to the world when it changes (and every :data:`SETPOINT_KEEPALIVE_S`);
+    the drives' state comes back from the world's latest measurement, extrapolated to now.
+    ``local_drives=True`` (tests, ``--local-drives``: a PLC without a world) integrates the drives here,
+    once per wake.
+    """
+
     name = "crane"
 
     def __init__(self, backplane: BackplaneConfig, config: CraneConfig | None = None,
-                 faults: FaultSettings | None = None, seed: int = 0, bus=None) -> None:
+                 faults: FaultSettings | None = None, seed: int | None = None, bus=None, local_drives: bool = False) -> None:
         config = config or CraneConfig()
         super().__init__(backplane, faults, tick_s=config.tick_s, seed=seed)
         self.config = config
+        self.local_drives = local_drives
+        self.instance = 0
+        self._sent_targets: tuple[float, ...] | None = None
+        self._next_setpoint_ns = 0
+        self._next_config_ns = 0
+        self._meas_t_ns: int | None = None
+        self._meas_sub = self._pub_setpoint = self._pub_config = None
         self.bus = bus                          # injected (tests) or opened in setup()
         self._owns_bus = bus is None
         self.drives = {axis: AxisDrive(axis, config.axes[axis], config.initial_position(axis)) for axis in AXES}
@@ -321,36 +362,78 @@ class CraneEmulator(Emulator):
         self._crc_seen = False                  # since the last status frame
         self._stale_seen = False
         self._start_ns: int | None = None
+        # the drives are online once the world runs this instance's configuration (boot waits for it)
+        self._drives_online = True
         self._last_tick_ns = 0
         self._next_status_ns = 0
         self._next_feedback_ns = 0
         self._status_counter = 0
         self._feedback_counter = 0
         self._last_reject_event_ns: dict[WireVerdict, int] = {}
+        self._undrained_ticks = 0
         self.last_watchdog_trip: dict[str, Any] | None = None
         self.counters = {name: 0 for name in (
             "rx_valid", "rx_crc", "rx_stale", "rx_length", "rx_unknown_id", "rx_format", "rx_undecodable",
-            "rx_lost_commands", "rx_echoes", "tx_frames", "tx_errors", "watchdog_trips", "estops")}
+            "rx_lost_commands", "rx_echoes", "tx_frames", "tx_errors", "watchdog_trips", "estops", "bad_measurements")}
         self._pub_position = self._pub_truth = self._pub_rx = self._pub_tx = None
 
     # --- Emulator interface ------------------------------------------------------------------
     def setup(self) -> None:
+        import zenoh
+
         if self.bus is None:
             self.bus = open_bus(self.config.channel)
-        keys = self.keys
-        self._pub_position = self.session.declare_publisher(keys.trolley_position)
-        self._pub_truth = self.session.declare_publisher(keys.truth(self.name))
-        self._pub_rx = self.session.declare_publisher(keys.wire_rx(self.name))
-        self._pub_tx = self.session.declare_publisher(keys.wire_tx(self.name))
+        keys, s = self.keys, self.session
+        self.instance = time.monotonic_ns()
+        if self.local_drives:
+            self._pub_position = s.declare_publisher(keys.trolley_position)
+        else:
+            self._meas_sub = s.declare_subscriber(keys.world_measurement, zenoh.handlers.RingChannel(1))
+            self._drives_online = False
+            self._pub_setpoint = s.declare_publisher(keys.drive_setpoint, express=True)
+            self._pub_config = s.declare_publisher(keys.device_config(self.name))
+            self._publish_config(time.monotonic_ns())
+        # telemetry for the recording: wire events in batches (one put per batch), the truth at the
+        # feedback period (a raw topic in the recording: one sample per message)
+        self._pub_truth = s.declare_publisher(keys.truth(self.name))
+        self._pub_rx = self.batch(s.declare_publisher(keys.wire_rx(self.name)))
+        self._pub_tx = self.batch(s.declare_publisher(keys.wire_tx(self.name)))
 
     def teardown(self) -> None:
-        for pub in (self._pub_position, self._pub_truth, self._pub_rx, self._pub_tx):
+        for pub in (self._pub_position, self._pub_truth, self._pub_setpoint, self._pub_config, self._meas_sub):
             if pub is not None:
                 pub.undeclare()
         self._pub_position = self._pub_truth = self._pub_rx = self._pub_tx = None
+        self._pub_setpoint = self._pub_config = self._meas_sub = None
         if self.bus is not None and self._owns_bus:
             self.bus.shutdown()
             self.bus = None
+
+    def wait_fds(self) -> list[int]:
+        try:
+            return [self.bus.fileno()]
+        except (AttributeError, NotImplementedError, OSError):
+            return []          # a bus without a file descriptor (python-can virtual): deadlines only
+
+    def next_deadline_ns(self, now_ns: int) -> int:
+        if self._start_ns is None:
+            return now_ns
+        if self.local_drives or not self.wait_fds():
+            return now_ns + int(self.tick_s * 1e9)           # integrate here / no fd to wait on: tick
+        deadlines = [self._next_status_ns, self._next_feedback_ns]
+        if self.state == CraneState.OFF:
+            deadlines.append(self._start_ns + int(self.config.boot_s * 1e9))
+        elif self.state == CraneState.REMOTE_ACTIVE and self._last_valid_ns is not None:
+            deadlines.append(self._last_valid_ns + int(self.config.watchdog_s * 1e9) + 1)
+        elif self.state == CraneState.STOPPING:
+            deadlines.append(now_ns + int(STANDSTILL_POLL_S * 1e9))
+        if self._pub_setpoint is not None:
+            deadlines += [self._next_setpoint_ns, self._next_config_ns]
+        for queue in (self._rx_faults, self._tx_faults):
+            due = queue.next_due_ns()
+            if due is not None:
+                deadlines.append(due)
+        return min(deadlines)
 
     def tick(self, now_ns: int) -> None:
         if self._start_ns is None:
@@ -359,16 +442,25 @@ class CraneEmulator(Emulator):
         self._last_tick_ns = now_ns
         if dt_s > MAX_STEP_S:
             dt_s = self.tick_s
-        self._receive(now_ns)
-        self._supervise(now_ns)
-        self._integrate(dt_s)
+        drained = self._receive(now_ns)
+        self._undrained_ticks = 0 if drained else self._undrained_ticks + 1
+        self._supervise(now_ns, judge_watchdog=self._undrained_ticks == 0
+                        or self._undrained_ticks >= MAX_UNDRAINED_TICKS)
+        if self.local_drives:
+            self._integrate(dt_s)
+        else:
+            self._send_setpoint(now_ns)
+            self._sync_drives(now_ns)
+        self._publish_physics(now_ns)         # before the status frame clears the per-status flags
         self._transmit(now_ns)
-        self._publish_physics(now_ns)
+        if self._pub_config is not None and now_ns >= self._next_config_ns:
+            self._publish_config(now_ns)
 
     def status(self) -> dict[str, Any]:
         return {
             "state": self.state.name,
             "fault_bits": _flag_names(self.reported_faults()),   # ("faults" is the base's injected faults)
+            "drives_online": self._drives_online,
             "latched_bits": _flag_names(self.latched),
             "limit_bits": _flag_names(self.limits()),
             "enable": self._enable,
@@ -428,12 +520,14 @@ class CraneEmulator(Emulator):
             self._set_state(CraneState.STOPPING, reason)
 
     # --- receive -----------------------------------------------------------------------------
-    def _receive(self, now_ns: int) -> None:
+    def _receive(self, now_ns: int) -> bool:
+        """Read the bus (at most :data:`MAX_RX_PER_TICK` frames); True if it is now empty."""
         import can
 
         # CLOCK_REALTIME (the kernel's receive stamp) -> CLOCK_MONOTONIC offset, once per drain.
         realtime_offset_ns = time.time_ns() - time.monotonic_ns()
         delayed = bool(self.faults.delay_s or self.faults.jitter_s)
+        drained = False
         for _ in range(MAX_RX_PER_TICK):
             try:
                 msg = self.bus.recv(timeout=0)
@@ -441,6 +535,7 @@ class CraneEmulator(Emulator):
                 self.counters["rx_undecodable"] += 1   # not even a CAN frame (garbage datagram)
                 continue
             if msg is None:
+                drained = True
                 break
             if not msg.is_extended_id and msg.arbitration_id in proto.PLC_TX_IDS:
                 self.counters["rx_echoes"] += 1        # our own frames, echoed by udp_multicast
@@ -450,11 +545,12 @@ class CraneEmulator(Emulator):
         deliver_ns = max(now_ns, time.monotonic_ns())
         for stamp, msg in self._rx_faults.due(deliver_ns):
             self._handle_frame(deliver_ns if delayed else stamp, msg)
+        return drained
 
     def _handle_frame(self, t_ns: int, msg) -> None:
         data = bytes(msg.data)
         verdict, command = self._judge(msg, data)
-        self._pub_rx.put(WIRE_EVENT.pack(t_ns, msg.arbitration_id, len(data), payload_digest(data), verdict))
+        self._pub_rx.add(t_ns, WIRE_EVENT.pack(t_ns, msg.arbitration_id, len(data), payload_digest(data), verdict))
         if command is not None:
             self._accept(command, t_ns)
         else:
@@ -523,12 +619,14 @@ class CraneEmulator(Emulator):
             self._set_state(CraneState.STOPPING, "Enable low")
 
     # --- supervise, integrate ----------------------------------------------------------------
-    def _supervise(self, now_ns: int) -> None:
-        if self.state == CraneState.OFF and now_ns - self._start_ns >= self.config.boot_s * 1e9:
+    def _supervise(self, now_ns: int, judge_watchdog: bool = True) -> None:
+        if self.state == CraneState.OFF and now_ns - self._start_ns >= self.config.boot_s * 1e9 \
+                and self._drives_online:
             self._set_state(CraneState.STOPPING if self.latched else CraneState.READY, "boot complete")
         if self.faults.estop and FaultBits.ESTOP not in self.latched:
             self._latch(FaultBits.ESTOP, "e-stop opened")
-        if self.state == CraneState.REMOTE_ACTIVE and now_ns - self._last_valid_ns > self.config.watchdog_s * 1e9:
+        if judge_watchdog and self.state == CraneState.REMOTE_ACTIVE and \
+                now_ns - self._last_valid_ns > self.config.watchdog_s * 1e9:
             since_ms = (now_ns - self._last_valid_ns) / 1e6
             self.counters["watchdog_trips"] += 1
             self.last_watchdog_trip = {"t_ns": now_ns, "last_valid_rx_ns": self._last_valid_ns,
@@ -536,12 +634,59 @@ class CraneEmulator(Emulator):
             self._latch(FaultBits.WATCHDOG, f"no valid command for {since_ms:.1f} ms "
                         f"(limit {self.config.watchdog_s * 1e3:.1f} ms)", since_last_valid_ms=round(since_ms, 3))
 
-    def _integrate(self, dt_s: float) -> None:
+    def drive_targets(self) -> tuple[float, ...]:
+        """The speed each drive is asked for: the requests while remote active, else zero (a stop)."""
         active = self.state == CraneState.REMOTE_ACTIVE
-        for axis, request in zip(AXES, self._requests_mps):
-            self.drives[axis].step(dt_s, request if active else 0.0)
+        return tuple(request if active else 0.0 for request in self._requests_mps)
+
+    def _integrate(self, dt_s: float) -> None:
+        for axis, target in zip(AXES, self.drive_targets()):
+            self.drives[axis].step(dt_s, target)
+        self._check_standstill()
+
+    def _check_standstill(self) -> None:
         if self.state == CraneState.STOPPING and all(d.standstill for d in self.drives.values()):
             self._set_state(CraneState.FAULT if self.latched else CraneState.READY, "standstill")
+
+    def _send_setpoint(self, now_ns: int) -> None:
+        targets = self.drive_targets()
+        if targets == self._sent_targets and now_ns < self._next_setpoint_ns:
+            return
+        stamp = self._last_valid_ns if targets != self._sent_targets and self._last_valid_ns else now_ns
+        self._pub_setpoint.put(DRIVE_SETPOINT.pack(min(stamp, now_ns), *targets))
+        self._sent_targets = targets
+        self._next_setpoint_ns = now_ns + int(SETPOINT_KEEPALIVE_S * 1e9)
+
+    def _sync_drives(self, now_ns: int) -> None:
+        """The drives as the world's latest measurement has them, extrapolated to ``now_ns``."""
+        sample = self._meas_sub.try_recv()
+        if sample is not None:
+            try:
+                _, m = split_world_measurement(WORLD_MEASUREMENT.unpack(bytes(sample.payload.to_bytes())))
+            except ValueError:
+                self.counters["bad_measurements"] += 1
+                m = None
+            if m is not None:
+                if not self._drives_online and m[13] == self.instance:
+                    self._drives_online = True
+                    self.event("info", "drives online: the world runs this PLC's drive configuration")
+                self._meas_t_ns = m[0]
+                for k, axis in enumerate(AXES):
+                    d = self.drives[axis]
+                    d.cmd_mps, d.setpoint_mps, d.v_mps, d.x_m = m[1 + 4 * k:5 + 4 * k]
+                self._meas_x_m = {axis: self.drives[axis].x_m for axis in AXES}
+        if self._meas_t_ns is not None:
+            ahead_s = min(max((now_ns - self._meas_t_ns) / 1e9, 0.0), MAX_EXTRAPOLATION_S)
+            for axis in AXES:
+                d = self.drives[axis]
+                d.x_m = self._meas_x_m[axis] + d.v_mps * ahead_s
+        self._check_standstill()
+
+    def _publish_config(self, now_ns: int) -> None:
+        # often at first (a world that comes up after this PLC must get it before motion starts)
+        self._config_period_s = min(CONFIG_PERIOD_S, 2.0 * getattr(self, "_config_period_s", 0.025))
+        self._next_config_ns = now_ns + int(self._config_period_s * 1e9)
+        self._pub_config.put(json.dumps(self.config.world_drive_config(self.instance)))
 
     # --- transmit, publish -------------------------------------------------------------------
     def _transmit(self, now_ns: int) -> None:
@@ -576,22 +721,33 @@ class CraneEmulator(Emulator):
                 self.event("warning", f"CAN send failed: {exc}", tx_errors=self.counters["tx_errors"])
             return
         self.counters["tx_frames"] += 1
-        self._pub_tx.put(WIRE_EVENT.pack(t_ns, can_id, len(data), payload_digest(data), WireVerdict.VALID))
+        self._pub_tx.add(t_ns, WIRE_EVENT.pack(t_ns, can_id, len(data), payload_digest(data), WireVerdict.VALID))
 
     def _publish_physics(self, now_ns: int) -> None:
         d = self.drives
-        self._pub_position.put(TROLLEY_POSITION.pack(now_ns, d["trolley"].x_m, d["bridge"].x_m, d["hoist"].x_m))
-        if self.truth_due(now_ns):
-            self._pub_truth.put(proto.CRANE_TRUTH.pack(
-                now_ns, int(self.state), int(self.reported_faults()),
-                *(d[a].cmd_mps for a in AXES), *(d[a].v_mps for a in AXES), *(d[a].x_m for a in AXES)))
+        if self._pub_position is not None:        # local drives; else the world publishes the trolley
+            self._pub_position.put(TROLLEY_POSITION.pack(now_ns, d["trolley"].x_m, d["bridge"].x_m, d["hoist"].x_m))
+        if now_ns < self._next_truth_ns:
+            return
+        self._next_truth_ns = max(self._next_truth_ns + int(self.config.feedback_period_s * 1e9), now_ns)
+        if self.local_drives:
+            t_ns, x = now_ns, [d[a].x_m for a in AXES]
+        elif self._meas_t_ns is not None:
+            # the drives as the world measured them, at the world's time (not extrapolated)
+            t_ns, x = self._meas_t_ns, [self._meas_x_m[a] for a in AXES]
+        else:
+            return
+        self._pub_truth.put(proto.CRANE_TRUTH.pack(
+            t_ns, int(self.state), int(self.reported_faults()),
+            *(d[a].cmd_mps for a in AXES), *(d[a].v_mps for a in AXES), *x))
 
 
-def _monotonic_stamp(timestamp_s: float, realtime_offset_ns: int, fallback_ns: int) -> int:
-    """A bus receive timestamp (CLOCK_REALTIME seconds) as monotonic ns, or ``fallback_ns`` (the
-    tick's time) when the bus gave none plausible (not within the last second)."""
+def _monotonic_stamp(timestamp_s: float, realtime_offset_ns: int, now_ns: int) -> int:
+    """A bus receive timestamp (CLOCK_REALTIME seconds) as monotonic ns, or ``now_ns`` (the tick's
+    time) when the bus gave none plausible (not within the last second; "now" is the later of the
+    tick's time and the clock, so a synthetic clock ahead of the real one works too)."""
     stamp = int(timestamp_s * 1e9) - realtime_offset_ns
-    return stamp if 0 <= time.monotonic_ns() - stamp < 1_000_000_000 else fallback_ns
+    return stamp if 0 <= max(now_ns, time.monotonic_ns()) - stamp < 1_000_000_000 else now_ns
 
 
 def _next_deadline(deadline_ns: int, now_ns: int, period_s: float) -> int:
@@ -620,7 +776,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     for coord, axis in (("x", "trolley"), ("y", "bridge"), ("z", "hoist")):
         parser.add_argument(f"--initial-{coord}-m", type=float, default=None,
                             help=f"initial {axis} position (world {coord}, m)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed of the fault injection")
+    parser.add_argument("--local-drives", action="store_true",
+                        help="integrate the drives in this process (a PLC without the world process)")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="random seed of the fault injection (default: a new one per run, in the status)")
     parser.add_argument("--duration-s", type=float, default=None, help="exit after this many seconds")
     add_fault_arguments(parser)
 
@@ -648,7 +807,8 @@ def config_from_args(args: argparse.Namespace) -> CraneConfig:
 def build_from_args(args: argparse.Namespace) -> CraneEmulator:
     """The emulator described by parsed :func:`add_arguments` flags (``ValueError`` on bad settings)."""
     backplane = BackplaneConfig(bench=args.bench, base_port=args.base_port, router=args.router)
-    return CraneEmulator(backplane, config_from_args(args), faults_from_args(args), seed=args.seed)
+    return CraneEmulator(backplane, config_from_args(args), faults_from_args(args), seed=args.seed,
+                         local_drives=args.local_drives)
 
 
 def run(args: argparse.Namespace) -> int:

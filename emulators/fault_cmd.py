@@ -5,9 +5,10 @@ Examples: ``rcbench fault iiwa loss_pct=5 delay_s=0.01``, ``rcbench fault crane 
 
 The settings are validated here (``FaultSettings().updated``: unknown keys and bad values are a clear
 error, nothing is sent), then put as one JSON object on ``rcbench/<bench>/<emulator>/fault``.  The
-command first checks that the emulator's liveliness token is there, and afterwards waits for the
-emulator's own "faults changed" (or "rejected fault update") event, so a zero exit status means the
-emulator has applied the change.  The update is partial: settings not named keep their value.
+command first checks that the emulator's liveliness token is there, reads its status JSON, and afterwards
+waits for a status whose active faults are the old ones with the change applied (or a "rejected fault
+update" event, or the status's rejection count going up), so a zero exit status means the emulator has
+applied the change.  The update is partial: settings not named keep their value.
 """
 
 from __future__ import annotations
@@ -89,30 +90,57 @@ def run(args: argparse.Namespace) -> int:
                   f"{backplane.bench!r} (base port {backplane.base_port})", file=sys.stderr)
             return 1
         events = session.declare_subscriber(keys.events(args.emulator), zenoh.handlers.FifoChannel(256))
-        time.sleep(0.05)   # let the subscription reach the emulator before it reacts
+        statuses = session.declare_subscriber(keys.status(args.emulator), zenoh.handlers.FifoChannel(64))
+        # the emulator's status before the change: what its faults will be once it applied ours, and
+        # its count of rejected updates (its status repeats, so it confirms even where the one-off event
+        # was missed by a subscription that had not yet reached the emulator)
+        before = _next_status(statuses, time.monotonic() + args.timeout_s)
+        if before is None:
+            print(f"rcbench fault: error: emulator {args.emulator!r} published no status within "
+                  f"{args.timeout_s:g} s", file=sys.stderr)
+            return 1
+        expected = FaultSettings().updated(before.get("faults", {})).updated(changes).active
         session.put(keys.fault(args.emulator), json.dumps(changes))
         deadline = time.monotonic() + args.timeout_s
         while time.monotonic() < deadline:
-            sample = events.try_recv()
-            if sample is None:
-                time.sleep(0.02)
+            while (sample := events.try_recv()) is not None:
+                message = str(_json(sample).get("message", ""))
+                if message.startswith("rejected fault update"):
+                    print(f"rcbench fault: error: {args.emulator} {message}", file=sys.stderr)
+                    return 1
+            status = _next_status(statuses, min(deadline, time.monotonic() + 0.02))
+            if status is None:
                 continue
-            try:
-                event = json.loads(bytes(sample.payload.to_bytes()))
-            except ValueError:
-                continue
-            message = str(event.get("message", ""))
-            if message == "faults changed":
-                print(f"{args.emulator}: active faults {json.dumps(event.get('faults', {}))}")
-                return 0
-            if message.startswith("rejected fault update"):
-                print(f"rcbench fault: error: {args.emulator} {message}", file=sys.stderr)
+            if status.get("rejected_fault_updates", 0) > before.get("rejected_fault_updates", 0):
+                print(f"rcbench fault: error: {args.emulator} rejected the fault update", file=sys.stderr)
                 return 1
+            if status.get("faults") == expected:
+                print(f"{args.emulator}: active faults {json.dumps(expected)}")
+                return 0
         print(f"rcbench fault: error: sent, but {args.emulator} did not confirm within {args.timeout_s:g} s",
               file=sys.stderr)
         return 1
     finally:
         session.close()
+
+
+def _json(sample) -> dict:
+    try:
+        body = json.loads(bytes(sample.payload.to_bytes()))
+    except ValueError:
+        return {}
+    return body if isinstance(body, dict) else {}
+
+
+def _next_status(subscriber, deadline: float) -> dict | None:
+    """The next status JSON the emulator publishes before ``deadline`` (monotonic s), or None."""
+    while True:
+        sample = subscriber.try_recv()
+        if sample is not None:
+            return _json(sample)
+        if time.monotonic() >= deadline:
+            return None
+        time.sleep(0.01)
 
 
 def _is_alive(session, key: str, timeout_s: float) -> bool:

@@ -1,4 +1,4 @@
-"""Fault injection shared by the emulators (SPEC 5).
+"""Fault injection shared by the emulators (design.md §2.6).
 
 Faults are set at start (command-line flags / TOML) and live over Zenoh (a JSON object with any
 subset of the fields of :class:`FaultSettings` put on ``rcbench/<bench>/<emulator>/fault``).
@@ -116,6 +116,10 @@ class WireFaults(Generic[T]):
         while self._queue and self._queue[0][0] <= now_ns:
             due_ns, _, item = heapq.heappop(self._queue)
             yield due_ns, item
+
+    def next_due_ns(self) -> int | None:
+        """When the earliest queued item is due (None: nothing queued): a deadline for event loops."""
+        return self._queue[0][0] if self._queue else None
 
     def clear(self) -> None:
         self._queue.clear()

@@ -1,4 +1,4 @@
-"""KUKA LBR iiwa emulator: the Sunrise "Cartesian motion with feedback" application (SPEC 4.1, 5).
+"""KUKA LBR iiwa emulator: the Sunrise "Cartesian motion with feedback" application (design.md §2.2, §2.1).
 
 What it does, as the robot application would:
 
@@ -13,8 +13,9 @@ What it does, as the robot application would:
 * ignores and counts invalid datagrams: wrong length, non-finite, unreachable (inverse kinematics
   fails or needs joints beyond their limits), or farther than ``max_step_mm``/``max_step_rad`` from the
   current pose (the real robot refuses such a jump: no motion);
-* after ``no_command_timeout_s`` (10 s) without a valid command, counted from the start too, stops and
-  exits with code 3 (an event says why).
+* after ``no_command_timeout_s`` (10 s) without a datagram (the application's socket receive timeout:
+  any datagram resets it, valid or not), counted from the start too, stops and exits with code 3 (an
+  event says why).
 
 Joint positions come from the inverse kinematics of the servoed pose (arm angle fixed, seeded with the
 previous solution).  External joint torques are ``J(q)ᵀ·w`` where ``w`` is the wrench the plant's
@@ -29,17 +30,19 @@ Backplane: flange position on ``Keys.ee_position`` every tick (1 ms), the contac
 ``Keys.contact_force`` (ring buffer of the latest sample), wire telemetry for every datagram received
 (``Keys.wire_rx("iiwa")``, verdict = :class:`CommandVerdict`; ``ident`` = the command port) and sent
 (``Keys.wire_tx("iiwa")``; ``ident`` = the state port; verdict 1 = dropped by injected loss), and the
-truth (:data:`IIWA_TRUTH`) every tick.
+truth (:data:`IIWA_TRUTH`) every 4 ms and in every tick that sends a state.
 """
 
 from __future__ import annotations
 
 import argparse
 import ipaddress
+import json
 import logging
 import math
 import socket
 import sys
+import time
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -51,8 +54,8 @@ from rcbench.controllers import kinematics as kin
 from rcbench.emulators.base import Emulator
 from rcbench.emulators.faults import FaultSettings, ForceFaults, WireFaults, add_fault_arguments, faults_from_args
 from rcbench.protocols.timestamps import enable_kernel_timestamps, recvfrom_stamped
-from rcbench.protocols.backplane import (CONTACT_FORCE, EE_POSITION, WIRE_EVENT, BackplaneConfig,
-                                         DEFAULT_BASE_PORT, DEFAULT_BENCH, payload_digest)
+from rcbench.protocols.backplane import (ARM_SETPOINT, WIRE_EVENT, WORLD_MEASUREMENT, BackplaneConfig,
+                                         DEFAULT_BASE_PORT, DEFAULT_BENCH, payload_digest, split_world_measurement)
 from rcbench.protocols.iiwa import (COMMAND_PORT, DIRECTSERVO_MIN_TRAJECTORY_S, FAST_STATE_PERIOD_S,
                                     HOME_POSE, IIWA_TRUTH, NO_COMMAND_TIMEOUT_S, SMARTSERVO_MIN_TRAJECTORY_S,
                                     STATE_PORT, STOCK_STATE_PERIOD_S, CommandVerdict, IiwaDecodeError, IiwaState,
@@ -63,8 +66,21 @@ DEFAULT_CONFIG_PATH = Path(__file__).with_name("iiwa.toml")
 EXIT_NO_COMMAND = 3
 
 STATE_PERIOD_BY_PROFILE_S = {"stock": STOCK_STATE_PERIOD_S, "fast": FAST_STATE_PERIOD_S}
-#: first-order lag with the same mean delay as a linear move over the minimum execution time
-SERVO_TAU_BY_MODE_S = {"directservo": DIRECTSERVO_MIN_TRAJECTORY_S / 2, "smartservo": SMARTSERVO_MIN_TRAJECTORY_S / 2}
+#: the servo's dead time: a destination acts this long after its datagram arrived (it also covers the
+#: hop to the world process and its wake period, so that hop does not change the motion)
+SERVO_DEAD_TIME_BY_MODE_S = {"directservo": 0.005, "smartservo": 0.002}
+#: dead time plus a first-order lag with the same mean delay as a linear move over the minimum
+#: execution time (half of it)
+SERVO_TAU_BY_MODE_S = {"directservo": DIRECTSERVO_MIN_TRAJECTORY_S / 2 - SERVO_DEAD_TIME_BY_MODE_S["directservo"],
+                       "smartservo": SMARTSERVO_MIN_TRAJECTORY_S / 2 - SERVO_DEAD_TIME_BY_MODE_S["smartservo"]}
+#: how often the iiwa tells the world its servo parameters (it also does at start)
+CONFIG_PERIOD_S = 0.5
+#: a measurement is extrapolated with its velocity for at most this long (then held)
+MAX_EXTRAPOLATION_S = 0.02
+#: a command this close to the last one checked by the inverse kinematics needs no new check (the
+#: reach is checked on every one): the IK costs ~0.35 ms, too much for every 4 ms command
+IK_RECHECK_M = 0.005
+IK_RECHECK_RAD = 0.02
 
 #: point-mass model (kg) of links 1..7 of the iiwa 14, each at the middle of its segment
 LINK_MASSES_KG = (3.95, 4.50, 2.45, 2.61, 3.41, 3.39, 0.35)
@@ -72,7 +88,10 @@ GRAVITY_MPS2 = 9.81
 
 #: rejections logged as events individually, per verdict; the rest only in the counters
 _REJECTION_EVENTS_PER_VERDICT = 5
+#: datagrams read per tick at most; a tick that stops there has not drained its input and does not
+#: judge the no-command timeout (unless that went on for _MAX_UNDRAINED_TICKS ticks: a flood)
 _MAX_DATAGRAMS_PER_TICK = 256
+_MAX_UNDRAINED_TICKS = 100
 
 
 # --- configuration ----------------------------------------------------------------------------------
@@ -87,6 +106,7 @@ class IiwaConfig:
     state_period_s: float | None = None      # None: the profile's
     servo: str = "directservo"
     servo_tau_s: float | None = None         # None: the servo mode's
+    servo_dead_time_s: float | None = None   # None: the servo mode's
     max_speed_mps: float = 0.5
     max_accel_mps2: float = 5.0
     max_angular_speed_radps: float = 1.0
@@ -97,7 +117,7 @@ class IiwaConfig:
     joint_torque_noise_Nm: float = 0.3
     joint_torque_bias_Nm: float | tuple[float, ...] = 0.0
     tick_s: float = 0.001
-    seed: int = 0
+    seed: int | None = None          # None: a new one per run (published in the status)
     faults: FaultSettings = field(default_factory=FaultSettings)
 
     def __post_init__(self) -> None:
@@ -116,7 +136,7 @@ class IiwaConfig:
             raise ValueError(f"iiwa config servo: one of {sorted(SERVO_TAU_BY_MODE_S)}, got {self.servo!r}")
         positive = ("max_speed_mps", "max_accel_mps2", "max_angular_speed_radps", "max_step_mm", "max_step_rad",
                     "no_command_timeout_s", "tick_s")
-        optional_positive = ("state_period_s", "servo_tau_s")
+        optional_positive = ("state_period_s", "servo_tau_s", "servo_dead_time_s")
         for name in positive + optional_positive:
             value = getattr(self, name)
             if value is None and name in optional_positive:
@@ -131,7 +151,7 @@ class IiwaConfig:
         if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not math.isfinite(noise) or noise < 0:
             raise ValueError(f"iiwa config joint_torque_noise_Nm: a finite number >= 0, got {noise!r}")
         self.bias_vector_Nm()  # validates
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+        if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int)):
             raise ValueError(f"iiwa config seed: an integer, got {self.seed!r}")
         if not isinstance(self.faults, FaultSettings):
             raise ValueError("iiwa config faults: a FaultSettings")
@@ -143,6 +163,16 @@ class IiwaConfig:
     @property
     def resolved_servo_tau_s(self) -> float:
         return self.servo_tau_s if self.servo_tau_s is not None else SERVO_TAU_BY_MODE_S[self.servo]
+
+    @property
+    def resolved_servo_dead_time_s(self) -> float:
+        return self.servo_dead_time_s if self.servo_dead_time_s is not None else SERVO_DEAD_TIME_BY_MODE_S[self.servo]
+
+    def world_arm_config(self, instance: int) -> dict[str, Any]:
+        """What the world needs to move this arm (sent on :meth:`Keys.device_config`)."""
+        return {"instance": instance, "home": [*HOME_POSE.position_m, *HOME_POSE.abc_rad], "servo_tau_s": self.resolved_servo_tau_s,
+                "dead_time_s": self.resolved_servo_dead_time_s, "max_speed_mps": self.max_speed_mps,
+                "max_accel_mps2": self.max_accel_mps2, "max_angular_speed_radps": self.max_angular_speed_radps}
 
     def bias_vector_Nm(self) -> np.ndarray:
         bias = self.joint_torque_bias_Nm
@@ -186,6 +216,11 @@ class IiwaConfig:
 
 # --- servo dynamics (pure, unit-testable) -----------------------------------------------------------
 
+#: closer than this to its target, and slower than this, the servo is at rest on it (the lag's tail)
+SETTLED_M = 1e-9
+SETTLED_MPS = 1e-9
+
+
 class CartesianServo:
     """First-order lag of the flange towards a target pose, with speed/acceleration limits.
 
@@ -202,12 +237,15 @@ class CartesianServo:
 
     def __init__(self, position_m: np.ndarray, rotation: np.ndarray, tau_s: float, max_speed_mps: float,
                  max_accel_mps2: float, max_angular_speed_radps: float) -> None:
-        self.position_m = np.array(position_m, dtype=float)
+        # position, velocity and target as plain floats: this runs at 1 kHz in the world, and numpy's
+        # per-call overhead on 3-vectors would cost ten times the arithmetic
+        self._p = [float(v) for v in position_m]
+        self._v = [0.0, 0.0, 0.0]
+        self._target = list(self._p)
+        self._target_v = [0.0, 0.0, 0.0]
         self.rotation = np.array(rotation, dtype=float)
-        self.velocity_mps = np.zeros(3)
-        self.target_position_m = self.position_m.copy()
         self.target_rotation = self.rotation.copy()
-        self.target_velocity_mps = np.zeros(3)
+        self._rotation_settled = True
         self.tau_s = tau_s
         self.max_speed_mps = max_speed_mps
         self.max_accel_mps2 = max_accel_mps2
@@ -216,24 +254,59 @@ class CartesianServo:
         self._target_time_s: float | None = None
         self._target_interval_s = 0.0
 
+    # numpy views of the state (read by the emulators, the recording and the tests)
+    @property
+    def position_m(self) -> np.ndarray:
+        return np.array(self._p)
+
+    @position_m.setter
+    def position_m(self, value) -> None:
+        self._p = [float(v) for v in value]
+
+    @property
+    def velocity_mps(self) -> np.ndarray:
+        return np.array(self._v)
+
+    @velocity_mps.setter
+    def velocity_mps(self, value) -> None:
+        self._v = [float(v) for v in value]
+
+    @property
+    def target_position_m(self) -> np.ndarray:
+        return np.array(self._target)
+
+    @property
+    def target_velocity_mps(self) -> np.ndarray:
+        return np.array(self._target_v)
+
+    @property
+    def x_m(self) -> float:
+        return self._p[0]
+
+    @property
+    def vx_mps(self) -> float:
+        return self._v[0]
+
     def set_target(self, position_m: np.ndarray, rotation: np.ndarray) -> None:
-        position_m = np.array(position_m, dtype=float)
+        position = [float(v) for v in position_m]
         if self._target_time_s is not None:
             interval = self.time_s - self._target_time_s
             if 0.0 < interval <= self.MAX_TARGET_INTERVAL_S:
-                self.target_velocity_mps = (position_m - self.target_position_m) / interval
+                self._target_v = [(a - b) / interval for a, b in zip(position, self._target)]
                 self._target_interval_s = interval
             elif interval > 0.0:
-                self.target_velocity_mps = np.zeros(3)
+                self._target_v = [0.0, 0.0, 0.0]
         self._target_time_s = self.time_s
-        self.target_position_m = position_m
-        self.target_rotation = np.array(rotation, dtype=float)
+        self._target = position
+        if not np.array_equal(rotation, self.target_rotation):
+            self.target_rotation = np.array(rotation, dtype=float)
+            self._rotation_settled = False
 
     def hold(self) -> None:
         """Stop where it is (target := current pose, velocity := 0)."""
-        self.set_target(self.position_m, self.rotation)
-        self.velocity_mps[:] = 0.0
-        self.target_velocity_mps[:] = 0.0
+        self.set_target(self._p, self.rotation)
+        self._v = [0.0, 0.0, 0.0]
+        self._target_v = [0.0, 0.0, 0.0]
 
     def step(self, dt_s: float) -> None:
         if dt_s <= 0.0:
@@ -241,37 +314,72 @@ class CartesianServo:
         self.time_s += dt_s
         if self._target_time_s is not None and \
                 self.time_s - self._target_time_s > 1.5 * max(self._target_interval_s, dt_s):
-            self.target_velocity_mps = np.zeros(3)     # updates stopped: the target stands still
+            self._target_v = [0.0, 0.0, 0.0]     # updates stopped: the target stands still
+        self._step_position(dt_s)
+        if not self._rotation_settled:
+            self._step_rotation(dt_s)
+
+    def _step_position(self, dt_s: float) -> None:
+        p, v, t = self._p, self._v, self._target
+        ex, ey, ez = t[0] - p[0], t[1] - p[1], t[2] - p[2]
+        if abs(ex) + abs(ey) + abs(ez) < SETTLED_M and abs(v[0]) + abs(v[1]) + abs(v[2]) < SETTLED_MPS:
+            self._p, self._v = list(t), [0.0, 0.0, 0.0]     # at rest on the target (to a nanometre)
+            return
         gain = (1.0 - math.exp(-dt_s / self.tau_s)) / dt_s
-        error = self.target_position_m - self.position_m
-        distance = float(np.linalg.norm(error))
-        v_des = error * gain
-        speed = float(np.linalg.norm(v_des))
+        distance = math.sqrt(ex * ex + ey * ey + ez * ez)
+        vx, vy, vz = ex * gain, ey * gain, ez * gain
+        speed = distance * gain
         # the highest speed from which braking at a_max (per step of dt) stops within ``distance``
         a_dt = self.max_accel_mps2 * dt_s
         braking = a_dt * (math.sqrt(0.25 + 2.0 * distance / (a_dt * dt_s)) - 0.5)
-        cap = min(self.max_speed_mps, float(np.linalg.norm(self.target_velocity_mps)) + braking)
+        tv = self._target_v
+        cap = min(self.max_speed_mps, math.sqrt(tv[0] * tv[0] + tv[1] * tv[1] + tv[2] * tv[2]) + braking)
         if speed > cap:
-            v_des *= cap / speed
-        dv = v_des - self.velocity_mps
-        dv_norm = float(np.linalg.norm(dv))
+            scale = cap / speed
+            vx, vy, vz = vx * scale, vy * scale, vz * scale
+        dvx, dvy, dvz = vx - v[0], vy - v[1], vz - v[2]
+        dv_norm = math.sqrt(dvx * dvx + dvy * dvy + dvz * dvz)
         if dv_norm > a_dt:
-            dv *= a_dt / dv_norm
-        self.velocity_mps = self.velocity_mps + dv
-        self.position_m = self.position_m + self.velocity_mps * dt_s
+            scale = a_dt / dv_norm
+            dvx, dvy, dvz = dvx * scale, dvy * scale, dvz * scale
+        self._v = v = [v[0] + dvx, v[1] + dvy, v[2] + dvz]
+        self._p = [p[0] + v[0] * dt_s, p[1] + v[1] * dt_s, p[2] + v[2] * dt_s]
 
+    def _step_rotation(self, dt_s: float) -> None:
         err_rot = kin.rotation_log(self.rotation.T @ self.target_rotation)   # body frame
         angle = float(np.linalg.norm(err_rot))
         if angle > 1e-12:
+            gain = (1.0 - math.exp(-dt_s / self.tau_s)) / dt_s
             step_angle = min(angle * gain * dt_s, self.max_angular_speed_radps * dt_s, angle)
             self.rotation = self.rotation @ kin.rot_axis(err_rot / angle, step_angle)
+        else:
+            self._rotation_settled = True
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (n, 3) arrays (``np.cross`` costs ~20 µs per call on small arrays)."""
+    return np.column_stack((a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
+
+
+def jacobian_and_gravity(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`kinematics.jacobian` and :func:`gravity_torques_Nm` of ``q`` from one pass over the
+    joint frames: what a state datagram needs, at a tenth of their separate cost."""
+    axes, points, flange, _ = kin._joint_frames(q)
+    axes_arr, points_arr = np.array(axes), np.array(points)
+    jac = np.empty((6, 7))
+    jac[0:3] = _cross(axes_arr, flange - points_arr).T
+    jac[3:6] = axes_arr.T
+    return jac, _gravity_from_frames(axes_arr, points_arr, flange)
 
 
 def gravity_torques_Nm(q: np.ndarray) -> np.ndarray:
     """Joint torques (Nm) that hold the point-mass model of the links against gravity."""
     axes, points, flange, _ = kin._joint_frames(q)
-    axes_arr = np.array(axes)
-    points_arr = np.array(points)
+    return _gravity_from_frames(np.array(axes), np.array(points), flange)
+
+
+def _gravity_from_frames(axes_arr: np.ndarray, points_arr: np.ndarray, flange: np.ndarray) -> np.ndarray:
     ends = np.vstack([points_arr[1:], flange])
     masses = np.array(LINK_MASSES_KG)
     moments = masses[:, None] * (points_arr + ends) / 2.0          # m_i * com_i
@@ -279,7 +387,7 @@ def gravity_torques_Nm(q: np.ndarray) -> np.ndarray:
     suffix_moment = np.cumsum(moments[::-1], axis=0)[::-1]
     suffix_mass = np.cumsum(masses[::-1])[::-1]
     lever = suffix_moment - suffix_mass[:, None] * points_arr
-    gravity_torque = np.einsum("ij,ij->i", axes_arr, np.cross(lever, [0.0, 0.0, -GRAVITY_MPS2]))
+    gravity_torque = np.einsum("ij,ij->i", axes_arr, _cross(lever, np.array([[0.0, 0.0, -GRAVITY_MPS2]])))
     return -gravity_torque
 
 
@@ -299,6 +407,14 @@ def estimate_wrench(jac: np.ndarray, ext_torque_Nm: np.ndarray) -> np.ndarray:
 # --- the emulator -----------------------------------------------------------------------------------
 
 class IiwaEmulator(Emulator):
+    """The robot application's protocol: UDP commands in, state datagrams out; the arm moves in the world.
+
+    Event-driven: the loop wakes when a command datagram arrives or a deadline is due (the next state
+    datagram, a fault-delayed datagram, the no-command timeout, the config to the world).  A drained
+    burst of valid commands becomes one set-point to the world (the latest, stamped with its arrival);
+    a state datagram is built from the world's latest arm measurement, extrapolated to now.
+    """
+
     name = "iiwa"
 
     def __init__(self, backplane: BackplaneConfig, config: IiwaConfig | None = None) -> None:
@@ -307,43 +423,57 @@ class IiwaEmulator(Emulator):
         self.config = config
         self.state_period_s = config.resolved_state_period_s
         self._state_period_ns = int(round(self.state_period_s * 1e9))
-        self._half_tick_ns = int(config.tick_s * 1e9) // 2
-        self.noise_rng = np.random.default_rng(config.seed)
+        self.noise_rng = np.random.default_rng(self.seed)
         self.bias_Nm = config.bias_vector_Nm()
         home_p = np.array(HOME_POSE.position_m)
         home_r = kin.euler_zyx_to_matrix(*HOME_POSE.abc_rad)
         self.q = kin.inverse((home_p, home_r), kin.DEFAULT_SEED, config.elbow_angle_rad)
-        self.servo = CartesianServo(home_p, home_r, config.resolved_servo_tau_s, config.max_speed_mps,
-                                    config.max_accel_mps2, config.max_angular_speed_radps)
+        # the world's latest arm measurement (home at rest until the first arrives)
+        self.meas_t_ns: int | None = None
+        self.meas_position_m = home_p.copy()
+        self.meas_velocity_mps = np.zeros(3)
+        self.meas_rotation = home_r.copy()
+        self.meas_target_m = home_p.copy()
+        self._checked_pose: tuple[np.ndarray, np.ndarray] = (home_p.copy(), home_r.copy())   # IK-verified
         self.rx_faults: WireFaults[tuple[bytes, tuple[str, int]]] = WireFaults(self.rng)
         self.tx_faults: WireFaults[bytes] = WireFaults(self.rng)
         self.force_faults = ForceFaults(self.rng)
         self.sock: socket.socket | None = None
-        self._force_sub = None
-        self._ee_pub = self._truth_pub = self._rx_pub = self._tx_pub = None
-        # scheme-sign contact force from the plant (N, world xyz) and what was last reported
+        self._meas_sub = None
+        self._setpoint_pub = self._config_pub = self._truth_pub = self._rx_pub = self._tx_pub = None
+        self._pending_setpoint: tuple | None = None
+        self._last_abc: tuple | None = None
+        self._last_rotation = home_r
+        self._last_rotation_step_rad = 0.0
+        # scheme-sign contact force from the world (N, world xyz) and what was last reported
         self.contact_force_N = np.zeros(3)
         self.reported_force_x_N = 0.0
         self.last_wrench = np.zeros(6)
+        self.instance = 0
         self.start_ns: int | None = None
         self.last_tick_ns: int | None = None
         self.last_valid_ns: int | None = None
+        self.last_datagram_ns: int | None = None    # the no-command timeout counts from this (or the start)
         self.next_state_ns = 0
+        self._next_config_ns = 0
         self.client: tuple[str, int] | None = None
         self.stopped = False
         self.counts = {v.name.lower(): 0 for v in CommandVerdict}
         self.rx_datagrams = 0
         self.tx_states = 0
+        self.setpoints_sent = 0
         self.socket_errors = 0
         self.ik_failures = 0
-        self.bad_force_samples = 0       # contact force samples rejected (length, non-finite)
+        self.ik_checks = 0
+        self.bad_force_samples = 0       # arm measurements rejected (length, non-finite)
+        self._undrained_ticks = 0
 
     # --- lifecycle ------------------------------------------------------------------------------
     def setup(self) -> None:
         import zenoh
 
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        # room for a burst of commands between two ticks (the kernel caps it at net.core.rmem_max)
+        # room for a burst of commands between two wakes (the kernel caps it at net.core.rmem_max)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         try:
             sock.bind((self.config.bind, self.config.command_port))
@@ -354,75 +484,97 @@ class IiwaEmulator(Emulator):
         enable_kernel_timestamps(sock)
         self.sock = sock
         s = self.session
-        self._force_sub = s.declare_subscriber(self.keys.contact_force, zenoh.handlers.RingChannel(1))
-        self._ee_pub = s.declare_publisher(self.keys.ee_position)
+        self.instance = time.monotonic_ns()
+        self._meas_sub = s.declare_subscriber(self.keys.world_measurement, zenoh.handlers.RingChannel(1))
+        self._setpoint_pub = s.declare_publisher(self.keys.arm_setpoint, express=True)
+        self._config_pub = s.declare_publisher(self.keys.device_config(self.name))
+        # telemetry for the recording: wire events in batches (one put per batch), the truth with each
+        # state (a raw topic in the recording: one sample per message)
         self._truth_pub = s.declare_publisher(self.keys.truth(self.name))
-        self._rx_pub = s.declare_publisher(self.keys.wire_rx(self.name))
-        self._tx_pub = s.declare_publisher(self.keys.wire_tx(self.name))
+        self._rx_pub = self.batch(s.declare_publisher(self.keys.wire_rx(self.name)))
+        self._tx_pub = self.batch(s.declare_publisher(self.keys.wire_tx(self.name)))
+        self._publish_config()
         self.event("info", "iiwa application started at the home pose",
                    bind=f"{self.config.bind}:{self.config.command_port}",
                    pc=f"{self.config.pc_address}:{self.config.state_port}",
                    state_period_s=self.state_period_s, servo=self.config.servo,
-                   servo_tau_s=self.servo.tau_s, home_joints_rad=[round(v, 6) for v in self.q])
+                   servo_tau_s=self.config.resolved_servo_tau_s,
+                   servo_dead_time_s=self.config.resolved_servo_dead_time_s,
+                   home_joints_rad=[round(v, 6) for v in self.q])
 
     def teardown(self) -> None:
         if self.sock is not None:
             self.sock.close()
             self.sock = None
 
-    # --- the tick -------------------------------------------------------------------------------
+    def wait_fds(self) -> list[int]:
+        return [] if self.sock is None else [self.sock.fileno()]
+
+    def next_deadline_ns(self, now_ns: int) -> int:
+        deadlines = [self.next_state_ns, self._next_config_ns]
+        for queue in (self.rx_faults, self.tx_faults):
+            due = queue.next_due_ns()
+            if due is not None:
+                deadlines.append(due)
+        if not self.stopped and self.start_ns is not None:
+            since = self.last_datagram_ns if self.last_datagram_ns is not None else self.start_ns
+            deadlines.append(since + int(self.config.no_command_timeout_s * 1e9) + 1)
+        return min(deadlines)
+
+    # --- one wake -------------------------------------------------------------------------------
     def tick(self, now_ns: int) -> None:
         if self.start_ns is None:
             self.start_ns = self.last_tick_ns = now_ns
             self.next_state_ns = now_ns
-        dt_s = min(max((now_ns - self.last_tick_ns) / 1e9, 0.0), 0.05)
         self.last_tick_ns = now_ns
 
-        self._receive(now_ns)
+        drained = self._receive(now_ns)
+        self._undrained_ticks = 0 if drained else self._undrained_ticks + 1
         for arrival_ns, (payload, source) in self.rx_faults.due_with_time(now_ns):
             self._handle_command(now_ns, payload, source, arrival_ns)
-        if self._watchdog(now_ns):
+        self._forward_setpoint()
+        if (drained or self._undrained_ticks >= _MAX_UNDRAINED_TICKS) and self._watchdog(now_ns):
             return
-
-        self.servo.step(dt_s)
-        self._read_contact_force()
-        p = self.servo.position_m
-        self._ee_pub.put(EE_POSITION.pack(now_ns, float(p[0]), float(p[1]), float(p[2])))
-        if self.truth_due(now_ns):
-            self._publish_truth(now_ns)
-
-        # half a tick of tolerance: the tick nearest the deadline sends (not the one after it)
-        if now_ns >= self.next_state_ns - self._half_tick_ns:
+        if now_ns >= self.next_state_ns:
+            self._read_measurement()
+            self._queue_state(now_ns)
             if self.config.profile == "stock":
-                # the published application sleeps a fixed time after each datagram
-                self.next_state_ns = now_ns + self._state_period_ns
+                # the published application sleeps a fixed time after each datagram: from its send
+                self.next_state_ns = time.monotonic_ns() + self._state_period_ns
             else:
                 # the modified ("fast") application keeps a fixed rate
                 self.next_state_ns += self._state_period_ns
                 if now_ns - self.next_state_ns > 10 * self._state_period_ns:
                     self.next_state_ns = now_ns + self._state_period_ns   # far behind: resync
-            self._queue_state(now_ns)
         for payload in self.tx_faults.due(now_ns):
             self._send(payload)
+        if now_ns >= self._next_config_ns:
+            self._publish_config()
 
-    def _receive(self, now_ns: int) -> None:
+    def _receive(self, now_ns: int) -> bool:
+        """Read the command socket (at most a wake's share); True if it is now empty."""
         for _ in range(_MAX_DATAGRAMS_PER_TICK):
             try:
                 payload, source, arrival_ns = recvfrom_stamped(self.sock, 2048)
             except BlockingIOError:
-                return
+                return True
             except OSError:
                 self.socket_errors += 1
-                return
+                return True
             self.rx_datagrams += 1
             # faults act from the kernel's arrival stamp, so wire_rx carries arrival + injected delay
             self.rx_faults.submit(arrival_ns, (payload, source), self.faults)
+        return False
 
     def _handle_command(self, now_ns: int, payload: bytes, source: tuple[str, int],
                         arrival_ns: int | None = None) -> None:
-        verdict, detail = self._validate(payload)
-        self._rx_pub.put(WIRE_EVENT.pack(now_ns if arrival_ns is None else arrival_ns, self.config.command_port, min(len(payload), 65535),
-                                         payload_digest(payload), int(verdict)))
+        arrival_ns = now_ns if arrival_ns is None else arrival_ns
+        # the application's 10 s timeout is its socket's receive timeout: any datagram that arrives resets
+        # it, of any length, valid or not, from anyone
+        self.last_datagram_ns = now_ns
+        verdict, detail = self._validate(payload, arrival_ns)
+        self._rx_pub.add(now_ns, WIRE_EVENT.pack(arrival_ns, self.config.command_port, min(len(payload), 65535),
+                                                 payload_digest(payload), int(verdict)))
         self.counts[verdict.name.lower()] += 1
         if verdict is not CommandVerdict.VALID:
             if self.counts[verdict.name.lower()] <= _REJECTION_EVENTS_PER_VERDICT:
@@ -434,8 +586,8 @@ class IiwaEmulator(Emulator):
             self.event("info", "first valid command: client connected", source=f"{source[0]}:{source[1]}")
         self.client = source
 
-    def _validate(self, payload: bytes) -> tuple[CommandVerdict, str]:
-        """Verdict of one command; a valid one becomes the servo target."""
+    def _validate(self, payload: bytes, arrival_ns: int) -> tuple[CommandVerdict, str]:
+        """Verdict of one command; a valid one becomes the pending set-point for the world."""
         if self.stopped:
             return CommandVerdict.STOPPED, "application stopped"
         try:
@@ -444,60 +596,100 @@ class IiwaEmulator(Emulator):
             verdict = CommandVerdict.WRONG_LENGTH if exc.reason == "length" else CommandVerdict.NON_FINITE
             return verdict, str(exc)
         position = np.array(pose.position_m)
-        rotation = kin.euler_zyx_to_matrix(*pose.abc_rad)
-        step_m = float(np.linalg.norm(position - self.servo.position_m))
-        step_rad = kin.rotation_angle_between(self.servo.rotation, rotation)
+        abc = pose.abc_rad
+        if abc != self._last_abc:           # commands mostly keep their orientation: convert once
+            self._last_abc, self._last_rotation = abc, kin.euler_zyx_to_matrix(*abc)
+            self._last_rotation_step_rad = kin.rotation_angle_between(self.meas_rotation, self._last_rotation)
+        rotation = self._last_rotation
+        current = self.measured_position_m(arrival_ns)
+        step_m = float(np.linalg.norm(position - current))
+        step_rad = self._last_rotation_step_rad
         if step_m > self.config.max_step_mm / 1000.0 or step_rad > self.config.max_step_rad:
             return (CommandVerdict.STEP_TOO_LARGE,
                     f"step of {step_m * 1000:.1f} mm / {step_rad:.3f} rad from the current pose exceeds "
                     f"{self.config.max_step_mm} mm / {self.config.max_step_rad} rad")
-        try:
-            kin.inverse((position, rotation), self.q, self.config.elbow_angle_rad)
-        except kin.KinematicsError as exc:
-            return CommandVerdict.UNREACHABLE, f"unreachable pose {pose.as_tuple()}: {exc}"
-        self.servo.set_target(position, rotation)
+        checked_p, checked_r = self._checked_pose
+        if (float(np.linalg.norm(position - checked_p)) > IK_RECHECK_M
+                or kin.rotation_angle_between(checked_r, rotation) > IK_RECHECK_RAD):
+            self.ik_checks += 1
+            try:
+                kin.inverse((position, rotation), self.q, self.config.elbow_angle_rad)
+            except kin.KinematicsError as exc:
+                return CommandVerdict.UNREACHABLE, f"unreachable pose {pose.as_tuple()}: {exc}"
+            self._checked_pose = (position, rotation)
+        self._pending_setpoint = (arrival_ns, *pose.position_m, *pose.abc_rad, 0)
         return CommandVerdict.VALID, ""
 
+    def _forward_setpoint(self) -> None:
+        if self._pending_setpoint is not None:
+            self._setpoint_pub.put(ARM_SETPOINT.pack(*self._pending_setpoint))
+            self._pending_setpoint = None
+            self.setpoints_sent += 1
+
+    def _hold(self, now_ns: int) -> None:
+        """Stop the arm where it is (the application ends, or its path left the workspace)."""
+        self._pending_setpoint = None
+        self._setpoint_pub.put(ARM_SETPOINT.pack(now_ns, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1))
+
     def _watchdog(self, now_ns: int) -> bool:
-        since_ns = self.last_valid_ns if self.last_valid_ns is not None else self.start_ns
+        since_ns = self.last_datagram_ns if self.last_datagram_ns is not None else self.start_ns
         if (now_ns - since_ns) / 1e9 <= self.config.no_command_timeout_s:
             return False
         self.stopped = True
-        self.servo.hold()
-        self.event("warning", f"no valid command for {self.config.no_command_timeout_s:g} s: motion stopped, "
+        self._hold(now_ns)
+        self.event("warning", f"no datagram for {self.config.no_command_timeout_s:g} s: motion stopped, "
                    "application ends (restart needed)", reason="no_command_timeout",
                    connected=self.client is not None, exit_code=EXIT_NO_COMMAND)
         self.request_stop(EXIT_NO_COMMAND)
         return True
 
-    def _read_contact_force(self) -> None:
-        sample = self._force_sub.try_recv()
+    # --- the world's measurement ---------------------------------------------------------------
+    def _read_measurement(self) -> None:
+        sample = self._meas_sub.try_recv()
         if sample is None:
             return
         try:
-            _, fx, fy, fz = CONTACT_FORCE.unpack(bytes(sample.payload.to_bytes()))   # length, finiteness
+            m, _ = split_world_measurement(WORLD_MEASUREMENT.unpack(bytes(sample.payload.to_bytes())))
         except ValueError as exc:
-            # counted; only the first few logged (a broken publisher would otherwise log at 1 kHz)
+            # counted; only the first few logged
             self.bad_force_samples += 1
             if self.bad_force_samples <= _REJECTION_EVENTS_PER_VERDICT:
-                self.event("warning", f"ignored contact force sample: {exc}", count=self.bad_force_samples)
+                self.event("warning", f"ignored arm measurement: {exc}", count=self.bad_force_samples)
             return
-        self.contact_force_N = np.array([fx, fy, fz])
+        self.meas_t_ns = m[0]
+        self.meas_position_m = np.array(m[1:4])
+        self.meas_velocity_mps = np.array(m[4:7])
+        rotation = np.array(m[7:16]).reshape(3, 3)
+        if not np.array_equal(rotation, self.meas_rotation):
+            self.meas_rotation = rotation
+            self._last_abc = None           # the rotation step of the next command is computed again
+        self.meas_target_m = np.array(m[16:19])
+        self.contact_force_N = np.array(m[19:22])
 
-    def _update_joints(self) -> None:
+    def measured_position_m(self, now_ns: int) -> np.ndarray:
+        """The flange position at ``now_ns``: the latest measurement, extrapolated with its velocity."""
+        if self.meas_t_ns is None:
+            return self.meas_position_m
+        ahead_s = min(max((now_ns - self.meas_t_ns) / 1e9, 0.0), MAX_EXTRAPOLATION_S)
+        position = self.meas_position_m + self.meas_velocity_mps * ahead_s
+        if float(np.dot(self.meas_target_m - position, self.meas_velocity_mps)) < 0.0:
+            return self.meas_target_m.copy()      # the servo stops on its target: never extrapolate past it
+        return position
+
+    def _update_joints(self, position_m: np.ndarray, now_ns: int) -> None:
         try:
-            self.q = kin.inverse((self.servo.position_m, self.servo.rotation), self.q, self.config.elbow_angle_rad)
+            self.q = kin.inverse((position_m, self.meas_rotation), self.q, self.config.elbow_angle_rad)
         except kin.KinematicsError as exc:
             # the path between two reachable poses left the workspace: stop there (joints kept)
             self.ik_failures += 1
-            self.servo.position_m, self.servo.rotation = kin.forward(self.q)
-            self.servo.hold()
+            self._hold(now_ns)
             self.event("warning", f"servo path left the workspace, motion stopped: {exc}")
 
     def _queue_state(self, now_ns: int) -> None:
-        self._update_joints()
+        position = self.measured_position_m(now_ns)
+        self._update_joints(position, now_ns)
         q = self.q
-        jac = kin.jacobian(q)
+        jac, gravity_Nm = jacobian_and_gravity(q)
         ext_torque_measured = external_torques_Nm(jac, self.contact_force_N) + self.bias_Nm
         if self.config.joint_torque_noise_Nm:
             ext_torque_measured = ext_torque_measured + self.noise_rng.normal(0.0, self.config.joint_torque_noise_Nm, 7)
@@ -507,14 +699,16 @@ class IiwaEmulator(Emulator):
         wrench[0] = wrench_from_scheme_force(scheme_fx)
         self.reported_force_x_N = scheme_fx
         self.last_wrench = wrench
-        measured_torque = gravity_torques_Nm(q) + ext_torque_measured
+        measured_torque = gravity_Nm + ext_torque_measured
         state = IiwaState(tuple(q), tuple(measured_torque), tuple(ext_torque_measured), tuple(wrench))
         payload = encode_state(state)
         dropped_before = self.tx_faults.dropped
         self.tx_faults.submit(now_ns, payload, self.faults)
         verdict = 1 if self.tx_faults.dropped > dropped_before else 0
-        self._tx_pub.put(WIRE_EVENT.pack(now_ns, self.config.state_port, len(payload), payload_digest(payload), verdict))
+        self._tx_pub.add(now_ns, WIRE_EVENT.pack(now_ns, self.config.state_port, len(payload),
+                                                 payload_digest(payload), verdict))
         self.tx_states += 1
+        self._publish_truth(now_ns, position)
 
     def _send(self, payload: bytes) -> None:
         try:
@@ -522,19 +716,25 @@ class IiwaEmulator(Emulator):
         except OSError:
             self.socket_errors += 1
 
-    def _publish_truth(self, now_ns: int) -> None:
-        cmd = self.servo.target_position_m
-        p = self.servo.position_m
-        v = self.servo.velocity_mps
+    def _publish_truth(self, now_ns: int, p: np.ndarray) -> None:
+        cmd = self.meas_target_m
+        v = self.meas_velocity_mps
         self._truth_pub.put(IIWA_TRUTH.pack(
             now_ns, float(cmd[0]), float(cmd[1]), float(cmd[2]), float(p[0]), float(p[1]), float(p[2]),
             float(v[0]), float(v[1]), float(v[2]), float(self.contact_force_N[0]), float(self.reported_force_x_N),
             1 if self.client is not None else 0))
 
+    def _publish_config(self) -> None:
+        # often at first (a world that comes up after this application must get it before motion starts)
+        self._config_period_s = min(CONFIG_PERIOD_S, 2.0 * getattr(self, "_config_period_s", 0.025))
+        self._next_config_ns = time.monotonic_ns() + int(self._config_period_s * 1e9)
+        if self._config_pub is not None:
+            self._config_pub.put(json.dumps(self.config.world_arm_config(self.instance)))
+
     # --- status ---------------------------------------------------------------------------------
     def status(self) -> dict[str, Any]:
         now = self.last_tick_ns or 0
-        since = self.last_valid_ns if self.last_valid_ns is not None else self.start_ns
+        since = self.last_datagram_ns if self.last_datagram_ns is not None else self.start_ns
         remaining = None if since is None else max(0.0, self.config.no_command_timeout_s - (now - since) / 1e9)
         return {
             "connected": self.client is not None,
@@ -546,17 +746,20 @@ class IiwaEmulator(Emulator):
             "rx_dropped_by_fault": self.rx_faults.dropped,
             "tx_states": self.tx_states,
             "tx_dropped_by_fault": self.tx_faults.dropped,
+            "setpoints_sent": self.setpoints_sent,
             "force_spikes": self.force_faults.spikes,
             "socket_errors": self.socket_errors,
             "ik_failures": self.ik_failures,
+            "ik_checks": self.ik_checks,
             "bad_force_samples": self.bad_force_samples,
             "watchdog_remaining_s": None if remaining is None else round(remaining, 3),
-            "position_m": [round(float(v), 6) for v in self.servo.position_m],
-            "target_m": [round(float(v), 6) for v in self.servo.target_position_m],
+            "position_m": [round(float(v), 6) for v in self.meas_position_m],
+            "target_m": [round(float(v), 6) for v in self.meas_target_m],
             "joints_rad": [round(float(v), 6) for v in self.q],
             "reported_force_x_N": round(self.reported_force_x_N, 3),
             "state_period_s": self.state_period_s,
-            "servo_tau_s": self.servo.tau_s,
+            "servo_tau_s": self.config.resolved_servo_tau_s,
+            "servo_dead_time_s": self.config.resolved_servo_dead_time_s,
         }
 
 
@@ -585,7 +788,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="std of the external joint torque noise (Nm), source of the wrench noise")
     parser.add_argument("--no-command-timeout-s", type=float, default=None,
                         help=f"watchdog (default {NO_COMMAND_TIMEOUT_S:g} s, as the robot application)")
-    parser.add_argument("--seed", type=int, default=None, help="random seed (noise, faults)")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="random seed of the noise and faults (default: a new one per run, in the status)")
     parser.add_argument("--duration-s", type=float, default=None, help="exit (code 0) after this long")
     add_fault_arguments(parser)
 

@@ -1,4 +1,7 @@
-"""``rcbench emulate iiwa|crane|plant|all``: start emulators as separate processes and supervise them.
+"""``rcbench emulate iiwa|crane|world|all``: start emulators as separate processes and supervise them.
+
+``world`` (alias ``plant``, its backplane name) is the emulated world: the arm's motion, the payload and
+the crane's drives in one loop; ``iiwa`` and ``crane`` are the devices' protocol processes.
 
 Each emulator runs as its own OS process, ``python -m rcbench.emulators.<name> --bench B --base-port P
 [extra flags]``.  :class:`EmulatorSet` is the reusable part (the trial runner uses it too): it spawns
@@ -38,6 +41,8 @@ from rcbench.protocols.backplane import (
 )
 
 MODULE_PREFIX = "rcbench.emulators."
+#: other names of an emulator on the command line: the world process keeps the plant's backplane name
+ALIASES = {"world": "plant"}
 STDERR_TAIL_CHARS = 2000
 STOP_GRACE_S = 10.0   # after a forwarded SIGINT/SIGTERM, how long the children get before SIGKILL
 
@@ -148,12 +153,21 @@ class EmulatorSet:
             time.sleep(0.05)
 
     def _make_realtime(self, priority: int) -> None:
-        """SCHED_FIFO for each emulator's main thread (its device loop), like the real devices' real-time
-        controllers; below the harness's control loop.  Where not permitted, they stay as they are."""
+        """SCHED_FIFO for every thread of each emulator (its device loop and its Zenoh I/O), like the real
+        devices' real-time controllers; below the harness's control loop, above the recorder and the
+        witness.  Where not permitted, they stay as they are."""
         for name, proc in self.processes.items():
             try:
-                os.sched_setscheduler(proc.pid, os.SCHED_FIFO, os.sched_param(priority))
-                self.realtime[name] = f"SCHED_FIFO {priority}"
+                tids = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task")]
+            except OSError:
+                tids = [proc.pid]
+            try:
+                for tid in tids:
+                    try:
+                        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+                    except ProcessLookupError:
+                        continue                  # the thread ended meanwhile
+                self.realtime[name] = f"SCHED_FIFO {priority} ({len(tids)} threads)"
             except (PermissionError, OSError, AttributeError) as exc:
                 self.realtime[name] = f"SCHED_OTHER ({exc.__class__.__name__})"
 
@@ -233,8 +247,9 @@ class EmulatorSet:
 # --- command line ------------------------------------------------------------------------------------
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("emulators", nargs="+", choices=[*EMULATOR_NAMES, "all"], metavar="EMULATOR",
-                        help=f"which to start: {', '.join(EMULATOR_NAMES)} or all")
+    parser.add_argument("emulators", nargs="+", choices=[*EMULATOR_NAMES, *ALIASES, "all"], metavar="EMULATOR",
+                        help=f"which to start: {', '.join(EMULATOR_NAMES)} or all ("
+                             + ", ".join(f"{a} = {n}" for a, n in ALIASES.items()) + ")")
     parser.add_argument("--bench", default=DEFAULT_BENCH, help="bench name (Zenoh key prefix)")
     parser.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT, help="backplane base port")
     parser.add_argument("--router", default=None, help="zenohd endpoint, e.g. tcp/127.0.0.1:7447")
@@ -288,7 +303,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--timeout-s: a finite number > 0 s, got {args.timeout_s}")
     if args.channel is not None:
         parse_channel_spec(args.channel)      # one clear error here rather than the crane's, after its start
-    names = list(EMULATOR_NAMES) if "all" in args.emulators else list(dict.fromkeys(args.emulators))
+    names = list(EMULATOR_NAMES) if "all" in args.emulators else \
+        list(dict.fromkeys(ALIASES.get(n, n) for n in args.emulators))
     backplane = BackplaneConfig(bench=args.bench, base_port=args.base_port, router=args.router)
     emulators = EmulatorSet(backplane, names, extra_args_from_cli(args, names), log_dir=args.log_dir)
 

@@ -1,4 +1,4 @@
-"""Offline analysis of an rcbench MCAP recording: metrics and verdicts from the file alone (SPEC 7).
+"""Offline analysis of an rcbench MCAP recording: metrics and verdicts from the file alone (design.md §6).
 
 :func:`load_recording` reads the file's records (schemas, channels, metadata and attachments with the
 ``mcap`` library's record classes) and decodes the fixed-layout topics in bulk: each chunk is
@@ -17,8 +17,12 @@ from __future__ import annotations
 import json
 import logging
 import mmap
+import os
 import struct
+import sys
+import time
 from dataclasses import dataclass, field
+from enum import Enum
 from io import BytesIO
 from pathlib import Path
 from typing import Any
@@ -26,7 +30,8 @@ from typing import Any
 import numpy as np
 
 from rcbench.harness import recording_schema as rs
-from rcbench.harness.suite import CRITERIA, Limit, Suite, SuiteError, TrialSpec, parse_suite
+from rcbench.harness.witness import WITNESS_TOPIC, witness_criteria
+from rcbench.harness.suite import CRITERIA, CriterionKind, Limit, Suite, SuiteError, TrialSpec, parse_suite
 
 log = logging.getLogger("rcbench.harness.analysis")
 
@@ -39,8 +44,7 @@ _REC_HEADER = 9                        # opcode + u64 length
 #: Topics decoded by default (what :func:`analyze` needs); every other topic is only counted.
 ANALYSIS_TOPICS = ("/control/cycle", "/control/timing", "/wire/udp/tx", "/wire/udp/rx", "/wire/can/tx",
                    "/wire/can/rx", "/emulator/iiwa/wire_rx", "/emulator/crane/wire_rx", "/plant/truth",
-                   "/plant/contact_force",   # 1 kHz from another process: evidence of machine-wide stalls
-                   "/trial", "/events")
+                   "/plant/contact_force", "/trial", "/events", WITNESS_TOPIC)
 
 
 class RecordingError(ValueError):
@@ -171,7 +175,8 @@ def _process_chunk(records: bytes, index: dict[int, np.ndarray], channels: _Chan
     offs_all = [o for o in index.values() if len(o)]
     per_channel: dict[int, list[tuple[int, int]]] = {}
     if offs_all:
-        offs = np.unique(np.concatenate(offs_all))
+        offs = np.sort(np.concatenate(offs_all))          # sort + mask: numpy's hash-based unique is 10x slower
+        offs = offs[np.concatenate(([True], offs[1:] != offs[:-1]))]
         offs = offs[(offs >= 0) & (offs + _REC_HEADER <= size)]
         lens = _u64_at(buf, offs + 1)
         ends = offs + _REC_HEADER + lens
@@ -317,30 +322,48 @@ def load_recording(path: str | Path, topics: tuple[str, ...] | None = ANALYSIS_T
 
 # --- results -----------------------------------------------------------------------------------------
 
+class AttemptStatus(str, Enum):
+    """One attempt's verdict: INVALID when a bench condition failed (the bench could not judge the
+    controllers), else PASS or FAIL on every controllers' criterion, nothing excused."""
+
+    PASS = "PASS"
+    FAIL = "FAIL"
+    INVALID = "INVALID"
+
+
+#: exit codes of ``rcbench trials`` / ``rcbench analyze`` (2 is a usage or configuration error)
+EXIT_PASS, EXIT_FAIL, EXIT_USAGE, EXIT_NO_VALID_ATTEMPT = 0, 1, 2, 3
+
+
 @dataclass
 class CriterionResult:
     name: str
-    measured: float | None          # None: not measurable from this recording
+    measured: float | None          # None: not measured, or too few samples (see note)
     limit: float | tuple[float, float]
     comparator: str                 # "<=", ">=", "in"
     unit: str
-    passed: bool | None             # None: not measured (real hardware without emulator telemetry)
+    passed: bool | None             # None: n/a (not measured on this bench, or too few samples)
     source: str
     note: str = ""
+    kind: CriterionKind = CriterionKind.CONTROLLER
 
     def verdict_text(self) -> str:
         lim = f"[{self.limit[0]:g}, {self.limit[1]:g}]" if isinstance(self.limit, tuple) else f"{self.limit:g}"
         m = "n/a" if self.measured is None else f"{self.measured:.4g}"
         state = "PASS" if self.passed else "n/a" if self.passed is None else "FAIL"
-        return f"{state} {self.name}: measured {m} {self.unit}, limit {self.comparator} {lim} {self.unit}"
+        text = f"{state} {self.name}: measured {m} {self.unit}, limit {self.comparator} {lim} {self.unit}"
+        return f"{text} ({self.note})" if self.passed is None and self.note else text
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "measured": self.measured, "limit": self.limit, "comparator": self.comparator,
-                "unit": self.unit, "passed": self.passed, "source": self.source, "note": self.note}
+        return {"name": self.name, "kind": self.kind.value, "measured": self.measured, "limit": self.limit,
+                "comparator": self.comparator, "unit": self.unit, "passed": self.passed, "source": self.source,
+                "note": self.note}
 
 
 @dataclass
 class TrialResult:
+    """One attempt of one trial (``name`` is the trial's, ``attempt`` counts from 1; 0 = never run)."""
+
     name: str
     spec: TrialSpec | None
     criteria: list[CriterionResult]
@@ -351,38 +374,103 @@ class TrialResult:
     signals: dict[str, np.ndarray] = field(default_factory=dict, repr=False)   # measured, for plots
     model: dict[str, np.ndarray] = field(default_factory=dict, repr=False)     # design model, for plots
     notes: list[str] = field(default_factory=list)
-    superseded: str | None = None   # why a later attempt of the same trial replaces this one
+    attempt: int = 1
+    status: AttemptStatus = AttemptStatus.FAIL
+    invalid_reasons: list[str] = field(default_factory=list)   # the failed bench criteria, with figures
 
     @property
     def passed(self) -> bool:
-        return self.complete and self.stop_reason is None and all(c.passed is not False for c in self.criteria)
+        return self.status is AttemptStatus.PASS
 
     def failures(self) -> list[CriterionResult]:
         return [c for c in self.criteria if c.passed is False]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "passed": self.passed, "complete": self.complete,
+        return {"name": self.name, "attempt": self.attempt, "status": self.status.value, "passed": self.passed,
+                "invalid_reasons": self.invalid_reasons, "complete": self.complete,
                 "stop_reason": self.stop_reason, "duration_s": (self.t_end_ns - self.t_start_ns) / 1e9,
+                "t_start_ns": self.t_start_ns, "t_end_ns": self.t_end_ns,
                 "notes": self.notes, "criteria": [c.to_dict() for c in self.criteria]}
+
+
+def classify(criteria: list[CriterionResult], complete: bool, stop_reason: str | None) -> tuple[AttemptStatus, list[str]]:
+    """INVALID if any bench condition failed (its verdict text is the reason); else FAIL if the attempt is
+    incomplete, was stopped, or failed any controllers' criterion; else PASS."""
+    reasons = [c.verdict_text() + (f" ({c.note})" if c.note else "") for c in criteria
+               if c.kind is CriterionKind.BENCH and c.passed is False]
+    if reasons:
+        return AttemptStatus.INVALID, reasons
+    failed = any(c.passed is False for c in criteria)
+    if failed or not complete or stop_reason:
+        return AttemptStatus.FAIL, []
+    return AttemptStatus.PASS, []
+
+
+@dataclass
+class PhaseStop:
+    """A supervisor stop outside every trial (the move to a start pose, a settle, the hold while an attempt
+    is judged).  The controllers' failure (FAIL) unless the bench witness measured interference beyond its
+    limits in the second before it (INVALID: the bench could not keep its conditions)."""
+
+    t_ns: int
+    reason: str
+    witness: list[CriterionResult]           # the witness's criteria over the second before the stop
+
+    @property
+    def invalid_reasons(self) -> list[str]:
+        return [c.verdict_text() + (f" ({c.note})" if c.note else "") for c in self.witness if c.passed is False]
+
+    @property
+    def status(self) -> AttemptStatus:
+        return AttemptStatus.INVALID if self.invalid_reasons else AttemptStatus.FAIL
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"t_ns": self.t_ns, "reason": self.reason, "status": self.status.value,
+                "invalid_reasons": self.invalid_reasons}
 
 
 @dataclass
 class SuiteResult:
     suite_name: str
-    trials: list[TrialResult]
+    trials: list[TrialResult]                # every attempt, in the order run
     truncated: bool
     warnings: list[str]
     timing: dict[str, dict[str, float]]      # overall statistics (ms): name -> {p50, p99, max, n}
+    phase_stops: list[PhaseStop] = field(default_factory=list)
+
+    def trial_names(self) -> list[str]:
+        return list(dict.fromkeys(t.name for t in self.trials))
+
+    def attempts(self, trial: str) -> list[TrialResult]:
+        return [t for t in self.trials if t.name == trial]
+
+    def verdict(self, trial: str) -> AttemptStatus:
+        """The deciding (last) attempt's status."""
+        attempts = self.attempts(trial)
+        if not attempts:
+            raise KeyError(f"no attempt of trial {trial!r}")
+        return attempts[-1].status
+
+    def exit_code(self) -> int:
+        """0 every trial PASS; 1 any trial's deciding attempt FAIL (or a truncated recording); 3 a trial
+        had no valid attempt."""
+        verdicts = [self.verdict(n) for n in self.trial_names()]
+        if not verdicts or self.truncated or AttemptStatus.FAIL in verdicts \
+                or any(s.status is AttemptStatus.FAIL for s in self.phase_stops):
+            return EXIT_FAIL
+        if AttemptStatus.INVALID in verdicts:
+            return EXIT_NO_VALID_ATTEMPT
+        return EXIT_PASS
 
     @property
     def passed(self) -> bool:
-        """Every trial's final attempt passes (an attempt superseded after a platform stall does not count)."""
-        judged = [t for t in self.trials if not t.superseded]
-        return bool(judged) and all(t.passed for t in judged) and not self.truncated
+        return self.exit_code() == EXIT_PASS
 
     def to_dict(self) -> dict[str, Any]:
-        return {"suite": self.suite_name, "passed": self.passed, "truncated": self.truncated,
-                "warnings": self.warnings, "timing": self.timing, "trials": [t.to_dict() for t in self.trials]}
+        return {"suite": self.suite_name, "passed": self.passed, "exit_code": self.exit_code(),
+                "verdicts": {n: self.verdict(n).value for n in self.trial_names()}, "truncated": self.truncated,
+                "warnings": self.warnings, "timing": self.timing, "trials": [t.to_dict() for t in self.trials],
+                "phase_stops": [p.to_dict() for p in self.phase_stops]}
 
 
 # --- metric helpers ----------------------------------------------------------------------------------
@@ -390,7 +478,10 @@ class SuiteResult:
 def match_latency_ns(tx_t: np.ndarray, tx_digest: np.ndarray, rx_t: np.ndarray, rx_digest: np.ndarray,
                      window_ns: int) -> np.ndarray:
     """For each send, the delay to the first receive of the same digest at or after it (ns); -1 if none
-    within ``window_ns``.  Vectorised: one lexsort over both logs by (digest, time)."""
+    within ``window_ns``; -1 too where the same payload was also sent within ``window_ns`` before or after:
+    a receive cannot be told apart then (a robot holding its pose sends identical commands every cycle, and
+    a lost one must not be matched to the next one's arrival a period later).  Vectorised: one lexsort by
+    (digest, time)."""
     if len(tx_t) == 0:
         return np.zeros(0, np.int64)
     if len(rx_t) == 0:
@@ -409,41 +500,83 @@ def match_latency_ns(tx_t: np.ndarray, tx_digest: np.ndarray, rx_t: np.ndarray, 
     same = valid & (d_s[nxt_c] == d_s)
     lat = np.where(same, t_s[nxt_c] - t_s, -1)
     lat = np.where((lat >= 0) & (lat <= window_ns), lat, -1)
-    out = np.empty(len(tx_t), np.int64)
     tx_rows = ~rx_s
-    out[order[tx_rows]] = lat[tx_rows]
+    lat_tx, d_tx, t_tx = lat[tx_rows], d_s[tx_rows], t_s[tx_rows]     # the sends, by (digest, time)
+    repeat = (d_tx[1:] == d_tx[:-1]) & (t_tx[1:] - t_tx[:-1] <= window_ns)
+    ambiguous = np.concatenate(([False], repeat)) | np.concatenate((repeat, [False]))
+    out = np.empty(len(tx_t), np.int64)
+    out[order[tx_rows]] = np.where(ambiguous, -1, lat_tx)
     return out
 
 
-def _p99(x: np.ndarray) -> float | None:
-    return float(np.percentile(x, 99)) if len(x) else None
+def _p99_ms(x_ns: np.ndarray, n_min: int, note: str = "") -> tuple[float | None, str]:
+    """p99 in ms, or None with "n/a: too few samples (n < N)": a percentile of too few samples is no figure."""
+    if len(x_ns) == 0:
+        return None, note                   # not measured at all: judged as such by _criterion
+    if len(x_ns) < n_min:
+        return None, f"n/a: too few samples (n = {len(x_ns)} < {n_min})" + (f"; {note}" if note else "")
+    return float(np.percentile(np.asarray(x_ns, np.float64), 99)) / 1e6, note
 
 
 def platform_stalls(tim: np.ndarray) -> dict[str, float]:
-    """Cycles the platform stalled (woken late past a deadline, or preempted mid-cycle) and the longest
-    stall (ms): the late wake-up, or the wall time the thread spent not running."""
+    """Descriptive only (never an excuse): the cycles woken past one of their deadlines and the longest
+    such lateness (ms)."""
     if len(tim) == 0:
         return {"cycles": 0, "max_ms": 0.0}
-    flags = tim["overrun"] & (rs.OVERRUN_LATE_WAKE | rs.OVERRUN_PREEMPTED)
-    hit = flags != 0
+    hit = (tim["overrun"] & rs.OVERRUN_LATE_WAKE) != 0
     if not np.any(hit):
         return {"cycles": 0, "max_ms": 0.0}
     late = (tim["wake_ns"] - tim["scheduled_ns"]).astype(np.float64)
-    off_cpu = (tim["compute_ns"] - tim["cpu_ns"]).astype(np.float64)
-    return {"cycles": int(np.count_nonzero(hit)), "max_ms": float(np.max(np.maximum(late, off_cpu)[hit]) / 1e6)}
+    return {"cycles": int(np.count_nonzero(hit)), "max_ms": float(np.max(late[hit]) / 1e6)}
 
 
-def _stalled_elsewhere(starts_ns: np.ndarray, ends_ns: np.ndarray, other_t_ns: np.ndarray,
-                       gap_ns: int = 3_000_000) -> int:
-    """How many of the windows [start, end] overlap a gap > ``gap_ns`` in another process's 1 kHz stream
-    (the plant's contact force): when two independent processes stall together, the machine stalled,
-    not the control loop's own work.  Where the VM charges stolen time to the thread, this is the only
-    evidence; on real hardware there is no such stream and every long cycle counts."""
-    if len(starts_ns) == 0 or len(other_t_ns) < 2:
-        return 0
-    j = np.clip(np.searchsorted(other_t_ns, ends_ns, "left"), 1, len(other_t_ns) - 1)
-    gap_start, gap_end = other_t_ns[j - 1], other_t_ns[j]
-    return int(np.count_nonzero((gap_end - gap_start > gap_ns) & (gap_start < ends_ns) & (gap_end > starts_ns)))
+@dataclass
+class LoopTiming:
+    """The control loop against its original grid (every deadline ``scheduled + j * period`` a cycle
+    covered, skipped ones included).  ``own``: the deadline was already past when the loop finished its
+    previous cycle (its own work made it late); the others it was asleep for (the platform woke it late)."""
+
+    lateness_ns: np.ndarray          # one per deadline of the grid
+    own: np.ndarray                  # bool, per deadline
+    first: np.ndarray                # bool, per deadline: the one a cycle woke for (the others it skipped)
+    compute_overruns: int            # cycles whose work took longer than the period (wall time)
+    skipped: int                     # deadlines skipped
+
+    @property
+    def overruns(self) -> int:
+        return self.compute_overruns + self.skipped
+
+    @property
+    def wake_error_ns(self) -> np.ndarray:
+        """The bench's wake error: each wake-up's lateness against its deadline, where the loop was asleep.
+        A skipped deadline is an overrun (the controllers'); counting its lateness here too would let one
+        long hang of the controller move the bench's p99 and make its own attempt invalid."""
+        return self.lateness_ns[self.first & ~self.own]
+
+    def overrun_note(self) -> str:
+        if not self.overruns:
+            return ""
+        worst = float(np.max(self.lateness_ns)) / 1e6 if len(self.lateness_ns) else 0.0
+        return (f"{self.compute_overruns} cycle(s) over the period, {self.skipped} deadline(s) skipped; "
+                f"latest deadline {worst:.1f} ms late")
+
+
+def loop_timing(tim: np.ndarray, period_ns: int) -> LoopTiming:
+    """:class:`LoopTiming` of ``/control/timing`` records.  A record covers the deadlines ``scheduled_ns +
+    j * period`` for ``j = 0 .. (wake - scheduled) // period`` (the scheduler runs one cycle for all of
+    them, see ``scheduler.PeriodicScheduler``)."""
+    if len(tim) == 0:
+        return LoopTiming(np.zeros(0), np.zeros(0, bool), np.zeros(0, bool), 0, 0)
+    sched = tim["scheduled_ns"].astype(np.int64)
+    wake = tim["wake_ns"].astype(np.int64)
+    missed = np.maximum((wake - sched) // period_ns, 0)
+    j = np.arange(int(missed.sum()) + len(tim)) - np.repeat(np.cumsum(missed + 1) - (missed + 1), missed + 1)
+    deadline = np.repeat(sched, missed + 1) + j * period_ns
+    lateness = np.repeat(wake, missed + 1) - deadline
+    prev_end = np.concatenate(([np.iinfo(np.int64).min], (wake + tim["compute_ns"].astype(np.int64))[:-1]))
+    own = np.repeat(prev_end, missed + 1) > deadline
+    compute = int(np.count_nonzero(tim["compute_ns"] > period_ns))
+    return LoopTiming(lateness.astype(np.float64), own, j == 0, compute, int(missed.sum()))
 
 
 def _runs_at_least(flag: np.ndarray, t_ns: np.ndarray, min_duration_ns: float) -> int:
@@ -487,8 +620,6 @@ class _Derived:
     can_tx_t: np.ndarray
     can_lat: np.ndarray
     f2c_lat: np.ndarray              # per CAN send, from the producing cycle's wake; -1 if unmatched
-    have_udp_rx: bool
-    have_can_rx: bool
 
 
 def _derive(rec: Recording, window_ns: int) -> _Derived:
@@ -508,8 +639,7 @@ def _derive(rec: Recording, window_ns: int) -> _Derived:
         ok = inside & (can_lat >= 0)
         rx_t = can_tx["t_ns"] + can_lat
         f2c[ok] = rx_t[ok] - wake[idx[ok]]
-    return _Derived(rec.column("/wire/udp/tx", "t_ns"), udp_lat, rec.column("/wire/can/tx", "t_ns"), can_lat, f2c,
-                    len(iiwa_rx) > 0, len(crane_rx) > 0)
+    return _Derived(rec.column("/wire/udp/tx", "t_ns"), udp_lat, rec.column("/wire/can/tx", "t_ns"), can_lat, f2c)
 
 
 def _segments(rec: Recording) -> list[dict]:
@@ -558,14 +688,15 @@ def _criterion(name: str, measured: float | None, limit: Limit, note: str = "",
     else:
         lim = limit.max if limit.max is not None else limit.min
     if measured is None:
-        passed = None if not_measured_ok else False
+        passed = None if not_measured_ok or note.startswith("n/a") else False
         note = note or "not measured: the recording has no data for it"
     else:
         passed = limit.check(measured)
-    return CriterionResult(name, measured, lim, limit.comparator, unit, passed, limit.source, note)
+    return CriterionResult(name, measured, lim, limit.comparator, unit, passed, limit.source, note, CRITERIA[name][2])
 
 
-def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: _Derived) -> TrialResult:
+def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: _Derived,
+                   attempt: int = 1) -> TrialResult:
     a, b = seg["start"], seg["end"]
     cyc_all = rec.array("/control/cycle")
     cyc = cyc_all[_window(rec.column("/control/cycle", "t_ns"), a, b)]
@@ -620,44 +751,29 @@ def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: 
     lost = need_contact & (cyc["force_N"] < an.contact_threshold_N)
     measured["contact_losses"] = (float(_runs_at_least(lost, cyc["t_ns"], an.contact_min_duration_s * 1e9))
                                   if len(cyc) else None, "")
-    stalls = platform_stalls(tim)
-    compute = (tim["overrun"] & rs.OVERRUN_COMPUTE) != 0 if len(tim) else np.zeros(0, bool)
-    shared = _stalled_elsewhere(tim["wake_ns"][compute], tim["wake_ns"][compute] + tim["compute_ns"][compute],
-                                rec.column("/plant/contact_force", "t_ns") if rec.counts.get("/plant/contact_force")
-                                else np.zeros(0, np.int64))
-    note = []
-    if stalls["cycles"]:
-        note.append(f"platform stalls (not counted): {stalls['cycles']} cycle(s), longest {stalls['max_ms']:.1f} ms")
-    if shared:
-        note.append(f"{shared} long cycle(s) not counted: the plant process stalled at the same time (VM stall)")
-    measured["loop_overruns"] = (float(np.count_nonzero(compute) - shared) if len(tim) else None, "; ".join(note))
-    wake_err = (tim["wake_ns"] - tim["scheduled_ns"]).astype(np.float64)
-    p = _p99(wake_err)
-    measured["wake_error_p99_ms"] = (None if p is None else p / 1e6, "")
+    n_min = suite.analysis.min_samples
+    loop = loop_timing(tim, int(round(suite.period_s * 1e9)))
+    measured["loop_overruns"] = (float(loop.overruns) if len(tim) else None, loop.overrun_note())
+    measured["wake_error_p99_ms"] = _p99_ms(loop.wake_error_ns, n_min)
     sl = _window(d.udp_tx_t, a, b)
     lat = d.udp_lat[sl]
-    ok = lat[lat >= 0]
-    p = _p99(ok.astype(np.float64))
-    measured["udp_latency_p99_ms"] = (None if p is None else p / 1e6,
-                                      f"{len(ok)} of {len(lat)} commands matched" if len(lat) else "")
+    measured["udp_latency_p99_ms"] = _p99_ms(lat[lat >= 0], n_min, f"{np.count_nonzero(lat >= 0)} of {len(lat)} "
+                                                                   f"commands matched" if len(lat) else "")
     sl = _window(d.can_tx_t, a, b)
     lat = d.can_lat[sl]
-    ok = lat[lat >= 0]
-    p = _p99(ok.astype(np.float64))
-    measured["can_latency_p99_ms"] = (None if p is None else p / 1e6,
-                                      f"{len(ok)} of {len(lat)} frames matched" if len(lat) else "")
+    measured["can_latency_p99_ms"] = _p99_ms(lat[lat >= 0], n_min, f"{np.count_nonzero(lat >= 0)} of {len(lat)} "
+                                                                   f"frames matched" if len(lat) else "")
     f2c = d.f2c_lat[sl]
-    f2c = f2c[f2c >= 0]
-    p = _p99(f2c.astype(np.float64))
-    measured["force_to_crane_p99_ms"] = (None if p is None else p / 1e6, "")
+    measured["force_to_crane_p99_ms"] = _p99_ms(f2c[f2c >= 0], n_min)
     rx_all_t = rec.column("/wire/udp/rx", "t_ns")
     rx_t = rx_all_t[_window(rx_all_t, a, b)]
     if len(rx_t) >= 3:
         ia = np.diff(rx_t).astype(np.float64)
-        measured["state_jitter_p99_ms"] = (float(np.percentile(np.abs(ia - np.median(ia)), 99)) / 1e6,
-                                           f"median inter-arrival {np.median(ia) / 1e6:.2f} ms")
+        measured["state_jitter_p99_ms"] = _p99_ms(np.abs(ia - np.median(ia)), n_min,
+                                                  f"median inter-arrival {np.median(ia) / 1e6:.2f} ms")
     else:
-        measured["state_jitter_p99_ms"] = (None, "")
+        measured["state_jitter_p99_ms"] = _p99_ms(np.zeros(0), n_min)
+    measured.update(witness_criteria(rec.json.get(WITNESS_TOPIC, []), a, b, int(suite.analysis.witness_window_s * 1e9)))
     stop = seg["outcome"].get("stop_reason") if seg["outcome"] else None
     sup_codes = cyc["supervisor"][cyc["supervisor"] != 0]
     if stop is None and len(sup_codes):
@@ -676,11 +792,9 @@ def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: 
                                                           "v_ac_mps", "v_c_mps", "x_r_m", "x_c_m")}
     model_sig = {"t_s": model.t_s, "v_xd_mps": model.v_xd_mps, "v_xr_mps": model.v_xr_mps,
                  "force_N": model.force_N, "v_ac_mps": model.v_ac_mps, "v_c_mps": model.v_c_mps}
-    superseded = seg["outcome"].get("superseded") if seg["outcome"] else None
-    if superseded:
-        notes.append(f"superseded: {superseded}")
+    status, reasons = classify(criteria, seg["complete"], stop)
     return TrialResult(seg["name"], spec, criteria, stop, seg["complete"], a, b, signals, model_sig, notes,
-                       superseded)
+                       attempt, status, reasons)
 
 
 def analyze(recording: Recording, suite: Suite | None = None) -> SuiteResult:
@@ -704,24 +818,37 @@ def analyze(recording: Recording, suite: Suite | None = None) -> SuiteResult:
             warnings.append(f"trial {seg['name']!r} in the recording is not in suite {suite.name!r}; skipped")
             continue
         seen[seg["name"]] = seen.get(seg["name"], 0) + 1
-        r = _analyze_trial(recording, suite, spec, seg, d)
-        if seen[seg["name"]] > 1:
-            r.name = f"{seg['name']}#{seen[seg['name']]}"
-        results.append(r)
+        results.append(_analyze_trial(recording, suite, spec, seg, d, seen[seg["name"]]))
     # The trials the run was asked for (``rcbench trials --trial``), else the whole suite.
     requested = recording.metadata.get("suite", {}).get("trials")
     expected = [t for t in suite.trials if t.name in requested.split(",")] if requested else list(suite.trials)
-    judged = {r.name.split("#")[0] for r in results if not r.superseded}
+    phase_stops = _stops_outside_trials(recording, expected[0] if expected else None, suite)
+    for p in phase_stops:
+        warnings.append(f"supervisor stop outside the trials: {p.reason}: {p.status.value}"
+                        + (f" ({'; '.join(p.invalid_reasons)})" if p.invalid_reasons else ""))
     for spec in expected:
-        if spec.name in seen and spec.name not in judged:
-            results.append(TrialResult(spec.name, spec, [], None, False,
-                                       notes=["every attempt was superseded after a platform stall: no verdict"]))
-        elif spec.name not in seen:
-            results.append(TrialResult(spec.name, spec, [], None, False,
-                                       notes=["not in the recording (not run, or the file was cut before it)"]))
+        if spec.name in seen:
+            continue
+        if phase_stops:
+            # The supervisor stopped a phase before this trial (the move to its start, a settle): judged on
+            # the stop criterion like a stop inside a trial -- INVALID if the witness saw interference.
+            # the controllers' failure if any stop was theirs; INVALID only if the witness explains every one
+            last = next((p for p in phase_stops if p.status is AttemptStatus.FAIL), phase_stops[-1])
+            criterion = _criterion("supervisor_stops", 1.0, spec.criteria["supervisor_stops"], last.reason)
+            results.append(TrialResult(spec.name, spec, [criterion, *last.witness], last.reason, False, attempt=0,
+                                       status=last.status, invalid_reasons=last.invalid_reasons,
+                                       notes=[f"not run: the supervisor stopped the run before it ({last.reason})"]))
+        else:
+            # Not run (the suite ended before it) is no valid attempt: exit 3, unless a FAIL elsewhere or
+            # a truncated file already makes the run exit 1.
+            results.append(TrialResult(spec.name, spec, [], None, False, attempt=0, status=AttemptStatus.INVALID,
+                                       notes=["not in the recording (not run, or the file was cut before it)"],
+                                       invalid_reasons=["not run: no attempt of this trial in the recording"]))
     tim = recording.array("/control/timing")
+    loop = loop_timing(tim, int(round(suite.period_s * 1e9)))
     timing = {
-        "wake_error_ms": _stats_ms((tim["wake_ns"] - tim["scheduled_ns"]).astype(np.float64)),
+        "wake_error_ms": _stats_ms(loop.wake_error_ns),
+        "deadline_lateness_ms": _stats_ms(loop.lateness_ns),
         "compute_ms": _stats_ms(tim["compute_ns"].astype(np.float64)),
         "udp_latency_ms": _stats_ms(d.udp_lat[d.udp_lat >= 0].astype(np.float64)),
         "can_latency_ms": _stats_ms(d.can_lat[d.can_lat >= 0].astype(np.float64)),
@@ -730,6 +857,104 @@ def analyze(recording: Recording, suite: Suite | None = None) -> SuiteResult:
     rx_t = recording.array("/wire/udp/rx")["t_ns"]
     if len(rx_t) >= 2:
         timing["state_inter_arrival_ms"] = _stats_ms(np.diff(rx_t).astype(np.float64))
-    timing["overruns"] = {"n": int(np.count_nonzero(tim["overrun"] & rs.OVERRUN_COMPUTE)) if len(tim) else 0}
-    timing["platform_stalls"] = {"n": platform_stalls(tim)["cycles"]}
-    return SuiteResult(suite.name, results, recording.truncated, warnings, timing)
+    # every phase, moves and holds included
+    timing["overruns"] = {"n": loop.overruns, "compute": loop.compute_overruns, "skipped_deadlines": loop.skipped}
+    timing["late_wakeups"] = {"n": platform_stalls(tim)["cycles"]}
+    return SuiteResult(suite.name, results, recording.truncated, warnings, timing, phase_stops)
+
+
+#: a stop outside the trials is judged by the witness over the second before it
+PHASE_STOP_WITNESS_S = 1.0
+
+
+def _stops_outside_trials(rec: Recording, spec: TrialSpec | None, suite: Suite) -> list[PhaseStop]:
+    """Every supervisor stop outside every trial segment, as the harness's event names it, judged by the
+    witness's criteria (``spec``'s limits) over the second before it."""
+    from rcbench.harness.supervisor import StopCode
+
+    cyc = rec.array("/control/cycle")
+    stopped = cyc[cyc["supervisor"] != 0]
+    inside = np.zeros(len(stopped), dtype=bool)
+    for seg in _segments(rec):
+        inside |= (stopped["t_ns"] >= seg["start"]) & (stopped["t_ns"] <= seg["end"])
+    events = []
+    for event in rec.json.get("/events", []):
+        stamp = event.get("timestamp") or {}
+        if "supervisor stop" in str(event.get("message", "")):     # (monotonic stamps, like t_ns)
+            events.append((int(stamp.get("sec", 0)) * 1_000_000_000 + int(stamp.get("nsec", 0)), event["message"]))
+    out = []
+    for t_ns, code in zip(stopped["t_ns"][~inside].tolist(), stopped["supervisor"][~inside].tolist()):
+        reason = next((m for e_ns, m in events if e_ns >= t_ns - 1_000_000), None)
+        if reason is None:
+            reason = f"supervisor stop {StopCode(code).name if code in StopCode._value2member_map_ else code}"
+        witness = []
+        if spec is not None:
+            window_ns = int(suite.analysis.witness_window_s * 1e9)
+            figures = witness_criteria(rec.json.get(WITNESS_TOPIC, []), t_ns - int(PHASE_STOP_WITNESS_S * 1e9),
+                                       t_ns, window_ns)
+            witness = [_criterion(name, value, spec.criteria[name], note) for name, (value, note) in figures.items()
+                       if name in spec.criteria]
+        out.append(PhaseStop(int(t_ns), reason, witness))
+    return out
+
+
+def attempt_result(path: str | Path, trial: str, attempt: int, wait_s: float = 10.0) -> TrialResult:
+    """The verdict of one attempt, from a recording that may still be written (``rcbench trials`` asks this
+    between attempts, in a separate low-priority process): waits up to ``wait_s`` for the attempt's end
+    record to reach the file, then judges that attempt exactly as :func:`analyze` does."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        level = log.level
+        log.setLevel(logging.ERROR)              # a file still being written is "truncated": expected here
+        try:
+            rec = load_recording(path)
+        finally:
+            log.setLevel(level)
+        segs = [s for s in _segments(rec) if s["name"] == trial]
+        if len(segs) >= attempt and segs[attempt - 1]["complete"] or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    if len(segs) < attempt:
+        raise RecordingError(f"{path}: no attempt {attempt} of trial {trial!r} in the recording")
+    suite = rec.suite
+    d = _derive(rec, int(suite.analysis.latency_match_window_s * 1e9))
+    return _analyze_trial(rec, suite, suite.trial(trial), segs[attempt - 1], d, attempt)
+
+
+def _attempt_json(path: str, trial: str, attempt: int) -> str:
+    try:
+        r = attempt_result(path, trial, attempt)
+    except (RecordingError, OSError, KeyError, ValueError) as exc:
+        return json.dumps({"error": str(exc)})
+    return json.dumps({"trial": r.name, "attempt": r.attempt, "status": r.status.value,
+                       "invalid_reasons": r.invalid_reasons, "failures": [c.verdict_text() for c in r.failures()]})
+
+
+def _serve() -> int:
+    """``--serve``: judge attempts asked on stdin (``FILE<TAB>TRIAL<TAB>N`` per line), one JSON line each on
+    stdout.  ``rcbench trials`` starts it before the suite, at SCHED_IDLE: nothing is started mid-run and
+    the judging never competes with the bench."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (OSError, AttributeError):
+        os.nice(19)
+    for line in sys.stdin:
+        path, trial, attempt = line.rstrip("\n").split("\t")
+        print(_attempt_json(path, trial, int(attempt)), flush=True)
+    return 0
+
+
+def _main(argv: list[str]) -> int:
+    """``python -m rcbench.harness.analysis --attempt FILE TRIAL N`` (one attempt's status as JSON) or
+    ``--serve`` (see :func:`_serve`)."""
+    if argv == ["--serve"]:
+        return _serve()
+    if len(argv) != 4 or argv[0] != "--attempt":
+        print("usage: python -m rcbench.harness.analysis --attempt FILE.mcap TRIAL N | --serve", file=sys.stderr)
+        return EXIT_USAGE
+    print(_attempt_json(argv[1], argv[2], int(argv[3])))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main(sys.argv[1:]))

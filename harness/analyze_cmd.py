@@ -19,10 +19,19 @@ from rcbench.harness.analysis import RecordingError, SuiteResult, analyze, load_
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("files", nargs="+", metavar="FILE.mcap", help="one recording, or two to compare")
     parser.add_argument("--json", action="store_true", help="print the results as JSON instead of tables")
-    parser.add_argument("--out", type=Path, default=None, help="report directory (default: beside the file)")
+    parser.add_argument("--out", type=Path, default=None, help="report directory (default: <file stem>_report/ beside each file; with two files, "
+                             "OUT/run1 and OUT/run2)")
     parser.add_argument("--suite", type=Path, default=None,
                         help="judge against this suite TOML instead of the one attached to the file")
     parser.add_argument("--no-report", action="store_true", help="do not write report files")
+
+
+def report_dir(path: Path, out: Path | None, run: int | None) -> Path:
+    """Where the report of ``path`` goes: ``out`` (``out/run1``, ``out/run2`` when two files are compared:
+    two runs' files are usually both called trials.mcap), else ``<stem>_report/`` beside the file."""
+    if out is None:
+        return path.with_name(path.stem + "_report")
+    return out / f"run{run}" if run is not None else out
 
 
 def _analyze_one(path: Path, suite_path: Path | None) -> tuple:
@@ -41,8 +50,8 @@ def print_tables(result: SuiteResult, path: Path) -> None:
     for w in result.warnings:
         console.print(f"[yellow]warning:[/] {w}")
     for t in result.trials:
-        state = ('PASS' if t.passed else 'FAIL') + (f" — superseded: {t.superseded}" if t.superseded else "")
-        table = Table(title=f"{path.name} — trial {t.name}: {state}"
+        state = t.status.value + (f" — {'; '.join(t.invalid_reasons)}" if t.invalid_reasons else "")
+        table = Table(title=f"{path.name} — trial {t.name} (attempt {t.attempt}): {state}"
                       + (f" (stopped: {t.stop_reason})" if t.stop_reason else ""), title_justify="left")
         for col in ("criterion", "measured", "limit", "unit", "verdict"):
             table.add_column(col, no_wrap=True)
@@ -55,41 +64,74 @@ def print_tables(result: SuiteResult, path: Path) -> None:
         for n in t.notes:
             table.caption = n
         console.print(table)
-    console.print(f"suite {result.suite_name}: [{'green' if result.passed else 'red'}]"
-                  f"{'PASS' if result.passed else 'FAIL'}[/]" + (" (recording truncated)" if result.truncated else ""))
+    console.print(f"suite {result.suite_name}: {suite_verdict_text(result)}"
+                  + (" (recording truncated)" if result.truncated else ""))
 
 
-def _print_comparison(a: SuiteResult, b: SuiteResult, pa: Path, pb: Path) -> None:
+#: the suite's verdict by exit code (analysis.SuiteResult.exit_code), as the summary line says it
+SUITE_VERDICTS = {0: "[green]PASS[/]", 1: "[red]FAIL[/]",
+                  3: "[yellow]INVALID[/]: a trial has no valid attempt (the bench's conditions failed; "
+                     "the controllers were not judged)"}
+
+
+def suite_verdict_text(result: SuiteResult) -> str:
+    code = result.exit_code()
+    return SUITE_VERDICTS.get(code, f"exit {code}")
+
+
+def console_for(table) -> "Console":
+    """A console for printing ``table`` whole: on a terminal, the terminal's width; otherwise (a pipe, a
+    file, a CI log, where rich would assume 80 columns and cut the cells short with "…") as wide as the
+    table needs."""
     from rich.console import Console
+
+    probe = Console()
+    if probe.is_terminal:
+        return probe
+    return Console(width=Console(width=100_000).measure(table).maximum)
+
+
+def _deciding_attempts(result: SuiteResult) -> dict:
+    """Trial name -> its last recorded attempt (the one that decides its verdict), in suite order."""
+    return {t.name: t for t in result.trials}
+
+
+def _criterion_cell(c) -> str:
+    if c is None:
+        return "—"
+    v = "n/a" if c.measured is None else f"{c.measured:.4g}"
+    return f"{v} {'PASS' if c.passed else 'n/a' if c.passed is None else 'FAIL'}"
+
+
+def comparison_table(a: SuiteResult, b: SuiteResult, pa: Path, pb: Path):
+    """Criterion by criterion, the deciding attempt of each trial of run 1 beside run 2's."""
     from rich.table import Table
 
     table = Table(title=f"{pa} (1) vs {pb} (2)", title_justify="left")
     for col in ("trial", "criterion", "limit", "run 1", "run 2", "change"):
         table.add_column(col, no_wrap=True)
-    bt = {t.name: {c.name: c for c in t.criteria} for t in b.trials}
-    for t in a.trials:
+    bt = {name: {c.name: c for c in t.criteria} for name, t in _deciding_attempts(b).items()}
+    for name, t in _deciding_attempts(a).items():
         for c in t.criteria:
-            other = bt.get(t.name, {}).get(c.name)
+            other = bt.get(name, {}).get(c.name)
             lim = f"[{c.limit[0]:g}, {c.limit[1]:g}]" if isinstance(c.limit, tuple) else f"{c.limit:g}"
-
-            def cell(x):
-                if x is None:
-                    return "—"
-                v = "n/a" if x.measured is None else f"{x.measured:.4g}"
-                return f"{v} {'PASS' if x.passed else 'n/a' if x.passed is None else 'FAIL'}"
-
             change = ""
             if other is not None and c.measured is not None and other.measured is not None:
                 change = f"{other.measured - c.measured:+.3g}"
-            table.add_row(t.name, c.name, f"{c.comparator} {lim}", cell(c), cell(other), change)
-    Console().print(table)
+            table.add_row(name, c.name, f"{c.comparator} {lim}", _criterion_cell(c), _criterion_cell(other), change)
+    return table
+
+
+def _print_comparison(a: SuiteResult, b: SuiteResult, pa: Path, pb: Path) -> None:
+    table = comparison_table(a, b, pa, pb)
+    console_for(table).print(table)
 
 
 def run(args: argparse.Namespace) -> int:
     if len(args.files) > 2:
         raise ValueError("give one recording, or two to compare")
     results = []
-    for f in args.files:
+    for k, f in enumerate(args.files, start=1):
         path = Path(f)
         try:
             rec, result = _analyze_one(path, args.suite)
@@ -100,10 +142,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.no_report:
             from rcbench.harness.report import write_report
 
-            out = args.out if args.out is not None else path.with_name(path.stem + "_report")
-            if len(args.files) == 2 and args.out is not None:
-                out = out / path.stem
-            write_report(result, rec, out)
+            write_report(result, rec, report_dir(path, args.out, k if len(args.files) == 2 else None))
     if args.json:
         body = {str(p): r.to_dict() for p, _, r in results}
         print(json.dumps(body if len(results) > 1 else next(iter(body.values())), indent=2, default=str))
@@ -111,4 +150,5 @@ def run(args: argparse.Namespace) -> int:
         print_tables(results[0][2], results[0][0])
     else:
         _print_comparison(results[0][2], results[1][2], results[0][0], results[1][0])
-    return 0 if all(r.passed for _, _, r in results) else 1
+    codes = [r.exit_code() for _, _, r in results]
+    return 1 if 1 in codes else max(codes)

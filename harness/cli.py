@@ -10,7 +10,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
+
+from rcbench.harness.provenance import VersionAction
 
 #: sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -20,15 +23,34 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fault": ("rcbench.emulators.fault_cmd", "set fault injection on a running emulator over Zenoh"),
     "trials": ("rcbench.harness.trials", "run the acceptance trial suite (emulators or real hardware)"),
     "analyze": ("rcbench.harness.analyze_cmd", "metrics, figures and verdicts from MCAP recordings"),
+    "export": ("rcbench.harness.export_cmd", "a recording to CSV, Parquet or a CAN log (candump .log, .asc, .blf)"),
 }
 
 
+def _common_options(default) -> argparse.ArgumentParser:
+    """The options every sub-command takes too, before or after its name (``rcbench -v design`` and
+    ``rcbench design -v``).  A sub-command's copy defaults to SUPPRESS, so that leaving the option out
+    after the sub-command does not overwrite what was given before it."""
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="store_true", default=default, help="log debug output")
+    return common
+
+
+DESCRIPTION = ("rcbench: the robot-crane collaboration bench (KUKA iiwa + crane PLC). Design and simulate the "
+               "paper's admittance scheme, run its acceptance trials against emulators or real hardware, and "
+               "judge the recordings.")
+EPILOG = ("Start with `rcbench trials` (the acceptance suite against the emulators, results in runs/<time>/); "
+          "`rcbench COMMAND --help` for each command; the README's usage table for more.")
+
+
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rcbench", description=__doc__.splitlines()[0])
-    parser.add_argument("-v", "--verbose", action="store_true", help="log debug output")
+    parser = argparse.ArgumentParser(prog="rcbench", description=DESCRIPTION, epilog=EPILOG,
+                                     parents=[_common_options(False)])
+    parser.add_argument("--version", action=VersionAction, help="print 'rcbench X.Y.Z (git <rev>)' and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text,
+                           parents=[_common_options(argparse.SUPPRESS)])
         p.set_defaults(_module=module_name)
         # Only the module of the sub-command being run is imported (argparse needs its arguments).
         if name in argv:
@@ -47,10 +69,17 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     module = importlib.import_module(args._module)
     try:
-        return int(module.run(args) or 0)
+        code = int(module.run(args) or 0)
+        sys.stdout.flush()          # a closed pipe shows here, not in the interpreter's exit
+        return code
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader went away (`rcbench design --json | head`): not an error of ours; stop quietly, and
+        # keep Python from complaining again when it flushes stdout at exit
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141          # 128 + SIGPIPE, what a shell reports for a command killed by it
     except (ValueError, OSError) as exc:
         # Configuration and argument errors (a bad value, a missing file, an output path that is a
         # file, a port in use): one clear line, no traceback.

@@ -1,4 +1,4 @@
-"""Controller side of the crane PLC CAN interface (SPEC 4.2): the same class drives the emulator and
+"""Controller side of the crane PLC CAN interface (design.md §2.3): the same class drives the emulator and
 a real PLC, given a channel spec.
 
 * :meth:`CraneClient.send_command` converts m/s to 0.01 % of the configured rated speeds, refuses
@@ -9,7 +9,11 @@ a real PLC, given a channel spec.
   skipped (udp_multicast echoes), status and position frames are decoded, bad frames (length, CRC,
   unknown state, stale counter, unknown id) are counted and returned with their ``error`` for the
   recording, never raised.
-* :meth:`CraneClient.stop_and_disable` is the safe stop: zero speed a few times, then Enable low.
+* :meth:`CraneClient.send_robot_x` / :attr:`CraneClient.latest_robot_x_m`: the crane seen along the
+  robot's x, through the :class:`AxisMapping` (which crane axis, which sign).  The emulated bench is
+  trolley +1; for hardware the bench file must say (``[crane] robot_x_axis``, ``robot_x_sign``).
+* The bus: any python-can interface (:func:`rcbench.protocols.canbus.open_bus`), with ``bitrate``
+  and ``bus_options`` from the bench file.
 
 Call ``send_command`` and ``poll`` from one thread (the control loop); the client holds no locks.
 """
@@ -19,6 +23,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any, Mapping
 
 from rcbench.protocols import crane as proto
 from rcbench.protocols.canbus import DEFAULT_CHANNEL_SPEC, open_bus
@@ -26,6 +31,28 @@ from rcbench.protocols.crane import CraneFrameError, CranePosition, CraneStatus,
 
 #: At most this many frames per poll (the rest stays queued for the next one).
 MAX_FRAMES_PER_POLL = 1000
+
+
+@dataclass(frozen=True)
+class AxisMapping:
+    """The crane axis that moves along the robot's x, and its sign: +1 when the axis's positive
+    direction is the robot's +x, -1 when it is the robot's -x."""
+
+    axis: str = "trolley"
+    sign: int = 1
+
+    def __post_init__(self) -> None:
+        if self.axis not in proto.AXES:
+            raise ValueError(f"crane axis for the robot's x must be one of {', '.join(proto.AXES)}, got {self.axis!r}")
+        if isinstance(self.sign, bool) or self.sign not in (1, -1):
+            raise ValueError(f"crane axis sign for the robot's +x must be +1 or -1, got {self.sign!r}")
+
+    def __str__(self) -> str:
+        return f"{'+' if self.sign > 0 else '-'}{self.axis} = robot +x"
+
+
+#: the emulated bench: the trolley runs along the robot's x, same sign
+EMULATOR_AXIS_MAPPING = AxisMapping("trolley", 1)
 
 
 @dataclass(frozen=True)
@@ -55,14 +82,18 @@ class CraneClient:
     """Controller end of the crane CAN interface.  ``rated_speeds`` must match the PLC's."""
 
     def __init__(self, channel: str = DEFAULT_CHANNEL_SPEC, rated_speeds: RatedSpeeds = proto.DEFAULT_RATED_SPEEDS,
-                 *, bus=None) -> None:
+                 *, bus=None, bitrate: int | None = None, bus_options: Mapping[str, Any] | None = None,
+                 robot_x: AxisMapping = EMULATOR_AXIS_MAPPING) -> None:
         rated_speeds = RatedSpeeds(*rated_speeds)
         for axis, rated in zip(proto.AXES, rated_speeds):
             if not (isinstance(rated, (int, float)) and math.isfinite(rated) and rated > 0):
                 raise ValueError(f"rated speed of the {axis} must be a finite number > 0 m/s, got {rated!r}")
+        if not isinstance(robot_x, AxisMapping):
+            raise ValueError(f"robot_x must be an AxisMapping, got {robot_x!r}")
         self.channel = channel
         self.rated_speeds = rated_speeds
-        self.bus = bus if bus is not None else open_bus(channel)
+        self.robot_x = robot_x
+        self.bus = bus if bus is not None else open_bus(channel, bitrate=bitrate, options=bus_options)
         self._owns_bus = bus is None
         self.counter = 0                       # alive counter of the next command
         self.latest_status: CraneStatus | None = None
@@ -122,17 +153,13 @@ class CraneClient:
             self.counters["tx_saturated"] += 1
         return SentFrame(t_ns, proto.COMMAND_ID, data, counter)
 
-    def stop_and_disable(self, zero_frames: int = 3, disable_frames: int = 3,
-                         spacing_s: float = proto.COMMAND_PERIOD_S) -> list[SentFrame]:
-        """Zero speed ``zero_frames`` times, then Enable low ``disable_frames`` times, one command
-        period apart (repeated so a lost frame does not matter).  Blocks ~(n-1) x spacing_s."""
-        sent = []
-        total = zero_frames + disable_frames
-        for i in range(total):
-            sent.append(self.send_command(0.0, 0.0, 0.0, enable=i < zero_frames))
-            if i < total - 1 and spacing_s > 0:
-                time.sleep(spacing_s)
-        return sent
+    def send_robot_x(self, v_x_mps: float, enable: bool = True) -> SentFrame:
+        """Send one CraneCommand moving the mapped axis at ``v_x_mps`` along the robot's x (others zero)."""
+        if isinstance(v_x_mps, bool) or not isinstance(v_x_mps, (int, float)) or not math.isfinite(v_x_mps):
+            raise ValueError(f"crane speed command along the robot's x must be a finite number (m/s), got {v_x_mps!r}")
+        speeds = {f"v_{axis}_mps": 0.0 for axis in proto.AXES}
+        speeds[f"v_{self.robot_x.axis}_mps"] = self.robot_x.sign * float(v_x_mps)
+        return self.send_command(speeds.pop("v_trolley_mps"), enable=enable, **speeds)
 
     # --- receive ----------------------------------------------------------------------------
     def poll(self) -> list[ReceivedFrame]:
@@ -200,6 +227,13 @@ class CraneClient:
         if self.latest_status_ns is None:
             return math.inf
         return ((time.monotonic_ns() if now_ns is None else now_ns) - self.latest_status_ns) / 1e9
+
+    @property
+    def latest_robot_x_m(self) -> float | None:
+        """The mapped axis's position along the robot's x (sign applied, m), from the latest feedback."""
+        if self.latest_position is None:
+            return None
+        return self.robot_x.sign * getattr(self.latest_position, f"{self.robot_x.axis}_mm") / 1000.0
 
     @property
     def latest_trolley_m(self) -> float | None:

@@ -16,8 +16,21 @@ import numpy as np
 
 from rcbench.controllers import design as d
 from rcbench.controllers.admittance import AdmittanceParams
+from rcbench.controllers.discretization import check_nonnegative, check_positive
 
-PARAMETER_FLAGS = ("robot_M", "robot_B", "robot_K", "crane_M", "crane_B", "crane_K", "K_e", "tau_r", "tau_c")
+#: parameter flag (argparse dest) -> (what it is, as the errors name it; its check)
+PARAMETER_CHECKS = {
+    "robot_M": ("M (virtual mass, kg)", check_positive),
+    "robot_B": ("B (damping, N s/m)", check_nonnegative),
+    "robot_K": ("K (stiffness, N/m)", check_positive),
+    "crane_M": ("M (virtual mass, kg)", check_positive),
+    "crane_B": ("B (damping, N s/m)", check_nonnegative),
+    "crane_K": ("K (stiffness, N/m)", check_positive),
+    "K_e": ("K_e (environment stiffness, N/m)", check_positive),
+    "tau_r": ("tau_r (robot velocity-loop time constant, s)", check_positive),
+    "tau_c": ("tau_c (crane velocity-loop time constant, s)", check_positive),
+}
+PARAMETER_FLAGS = tuple(PARAMETER_CHECKS)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--form", choices=d.FORMS, default="printed",
                         help="robot polynomial c4: as printed in the paper (tau_r K_e + K_r) or derived (K_r)")
     parser.add_argument("--json", action="store_true", help="print the results as JSON")
-    parser.add_argument("--out", type=Path, default=Path("runs") / "design", help="folder for the figure")
+    parser.add_argument("--out", type=Path, default=Path("runs") / "design", help="folder for the figure (default runs/design)")
     parser.add_argument("--no-figure", action="store_true", help="do not write the root-locus PNG")
 
 
@@ -108,10 +121,13 @@ def plot_root_locus(locus: d.RootLocus, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    # the sweep's 10^5 gains drawn as ~4000 log-spaced ones: the same curves, drawn in a second, not 15 s
+    shown = np.unique(np.geomspace(1, len(locus.K_values), 4000).astype(int) - 1)
+    roots, K_shown = locus.roots[shown], locus.K_values[shown]
     fig, (ax, axz) = plt.subplots(1, 2, figsize=(12, 5))
     for a, lim in ((ax, None), (axz, (-60, 5, -15, 15))):
-        sc = a.scatter(locus.roots.real.ravel(), locus.roots.imag.ravel(),
-                       c=np.repeat(np.log10(locus.K_values), locus.roots.shape[1]), s=1, cmap="viridis")
+        sc = a.scatter(roots.real.ravel(), roots.imag.ravel(),
+                       c=np.repeat(np.log10(K_shown), roots.shape[1]), s=1, cmap="viridis")
         for K, label, marker in ((locus.K_values[0], f"K_r = {locus.K_values[0]:g}", "x"),
                                  (locus.critical_K, f"critical K_r = {locus.critical_K:.2f}", "o"),
                                  (locus.first_all_real_K, f"all real from K_r = {locus.first_all_real_K:.1f}", "s")):
@@ -141,7 +157,30 @@ def plot_root_locus(locus: d.RootLocus, path: Path) -> Path:
     return path
 
 
+def _flag(dest: str) -> str:
+    """The command-line spelling of a parameter's dest: robot_K -> --robot-K."""
+    return "--" + dest.replace("_", "-")
+
+
+def check_parameter_flags(args) -> None:
+    """Every given parameter flag checked on its own, before any value is derived from it, so that an
+    invalid value is reported under its own flag (a negative K must not surface as a NaN damping)."""
+    for dest, (what, check) in PARAMETER_CHECKS.items():
+        value = getattr(args, dest)
+        if value is not None:
+            try:
+                check(what, value)
+            except ValueError as exc:
+                raise ValueError(f"{_flag(dest)}: {exc}") from None
+    try:
+        check_positive("dt (control period, s)", args.dt)
+    except ValueError as exc:
+        raise ValueError(f"--dt: {exc}") from None
+
+
 def _parameters_from_args(args) -> tuple[AdmittanceParams, AdmittanceParams, float, float, float]:
+    check_parameter_flags(args)
+
     def pick(name, default):
         value = getattr(args, name)
         return default if value is None else value
@@ -153,7 +192,7 @@ def _parameters_from_args(args) -> tuple[AdmittanceParams, AdmittanceParams, flo
             return given
         if M_flag is None and K_flag is None:
             return example.B          # the paper's rounded value (283, 64)
-        return 2 * math.sqrt(M * K) if M > 0 and K > 0 else math.nan   # invalid M/K reported below
+        return 2 * math.sqrt(M * K)   # M and K were checked by check_parameter_flags
 
     rB = damping(args.robot_B, rM, rK, d.EXAMPLE_ROBOT, args.robot_M, args.robot_K)
     cB = damping(args.crane_B, cM, cK, d.EXAMPLE_CRANE, args.crane_M, args.crane_K)

@@ -1,4 +1,4 @@
-"""The MCAP recorder (SPEC 7 "Recording"): cheap on the control thread, written by another process.
+"""The MCAP recorder (design.md §7): cheap on the control thread, written by another process.
 
 The control process only packs each message into a small binary frame and appends it to a batch; a
 batch (≤ ``PIPE_BUF`` bytes, so every write is atomic) goes down a non-blocking pipe to a **writer
@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from rcbench.harness import recording_schema as rs
+from rcbench.harness.recording_decode import Decoder, log_with_utc
 from rcbench.protocols.backplane import BackplaneConfig, payload_digest
 
 log = logging.getLogger("rcbench.harness.recorder")
@@ -55,9 +56,11 @@ _TID = rs.TOPIC_ID
 _TID_CYCLE, _TID_TIMING = _TID["/control/cycle"], _TID["/control/timing"]
 _TID_UDP_TX, _TID_UDP_RX = _TID["/wire/udp/tx"], _TID["/wire/udp/rx"]
 _TID_CAN_TX, _TID_CAN_RX = _TID["/wire/can/tx"], _TID["/wire/can/rx"]
+_TID_EVENTS = _TID["/events"]
 _CYCLE_SIZE = rs.CONTROL_CYCLE.size + 10
 _TIMING_SIZE = rs.CONTROL_TIMING.size + 10
 BATCH_MAX_AGE_NS = 20_000_000         # a batch whose first frame is older than this is shipped
+DRIFT_WARN_NS = 1_000_000             # wall clock vs monotonic drift reported as an event beyond this
 
 
 @dataclass
@@ -70,34 +73,33 @@ class RecorderStats:
     writer_exit_code: int | None = None
 
 
+def git_state(repo: Path | None = None) -> dict[str, str]:
+    """The revision and dirty flag of the checkout at ``repo`` (default: this source tree); "unknown" for
+    each that git cannot tell (no git, an installed package, or ``repo`` inside some other checkout)."""
+    from rcbench.harness.provenance import SOURCE_ROOT, git_revision
+
+    revision, dirty = git_revision(repo or SOURCE_ROOT)
+    return {"revision": revision, "dirty": dirty}
+
+
 def default_metadata(extra: dict[str, dict[str, str]] | None = None) -> dict[str, dict[str, str]]:
     """Host, Python, package versions and git revision, plus ``extra`` (parameters, ...)."""
     from importlib import metadata as im
 
     versions = {}
-    for pkg in ("rcbench", "numpy", "scipy", "mcap", "zstandard", "eclipse-zenoh", "python-can", "cantools",
+    for pkg in ("rcbench", "numpy", "mcap", "zstandard", "eclipse-zenoh", "python-can", "cantools",
                 "matplotlib"):
         try:
             versions[pkg] = im.version(pkg)
         except im.PackageNotFoundError:
             versions[pkg] = "not installed"
-    repo = Path(__file__).resolve().parent.parent
-    git = {"revision": "unknown", "dirty": "unknown"}
-    try:
-        git["revision"] = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True,
-                                         text=True, timeout=5).stdout.strip() or "unknown"
-        status = subprocess.run(["git", "-C", str(repo), "status", "--porcelain"], capture_output=True,
-                                text=True, timeout=5).stdout
-        git["dirty"] = "true" if status.strip() else "false"
-    except (OSError, subprocess.SubprocessError):
-        pass
     meta = {
         "host": {"hostname": socket.gethostname(), "platform": platform.platform(), "machine": platform.machine(),
                  "cpus": str(os.cpu_count())},
         "python": {"version": sys.version.split()[0], "implementation": platform.python_implementation(),
                    "executable": sys.executable},
         "versions": versions,
-        "git": git,
+        "git": git_state(),
     }
     for name, values in (extra or {}).items():
         meta[name] = {str(k): str(v) for k, v in values.items()}
@@ -131,11 +133,14 @@ class Recorder:
 
     def __init__(self, path: str | Path, backplane: BackplaneConfig | None = None,
                  metadata: dict[str, dict[str, str]] | None = None, attachments: dict[str, bytes] | None = None,
-                 *, flush_period_s: float = 0.5, pipe_size: int = 1 << 20, lossless: bool = False) -> None:
+                 *, flush_period_s: float = 0.5, pipe_size: int = 1 << 20, lossless: bool = False,
+                 live_port: int | None = None) -> None:
         """``lossless``: wait for the writer instead of dropping when the pipe is full — for offline
-        producers (simulation, tests, benchmarks), never for a real-time loop."""
+        producers (simulation, tests, benchmarks), never for a real-time loop.  ``live_port``: also serve
+        every channel to the Foxglove app over its WebSocket protocol on 127.0.0.1:PORT (0 = any free port;
+        :attr:`live_url` tells which), from the writer process."""
         if not (0.0 < flush_period_s <= 1.0):
-            raise ValueError(f"flush_period_s must be in (0, 1] s (SPEC: on disk at least once a second), "
+            raise ValueError(f"flush_period_s must be in (0, 1] s (design.md §7: on disk at least once a second), "
                              f"got {flush_period_s}")
         self.path = Path(path)
         self.backplane = backplane
@@ -144,6 +149,8 @@ class Recorder:
         self.flush_period_s = flush_period_s
         self.lossless = lossless
         self.pipe_size = pipe_size
+        self.live_port = live_port
+        self.live_url: str | None = None
         self.stats = RecorderStats(str(self.path))
         self._proc: subprocess.Popen | None = None
         self._fd: int | None = None
@@ -168,7 +175,7 @@ class Recorder:
             pass
         os.set_blocking(write_fd, False)
         config = {
-            "path": str(self.path), "flush_period_s": self.flush_period_s,
+            "path": str(self.path), "flush_period_s": self.flush_period_s, "live_port": self.live_port,
             "backplane": None if self.backplane is None else {
                 "bench": self.backplane.bench, "base_port": self.backplane.base_port,
                 "host": self.backplane.host, "router": self.backplane.router},
@@ -188,10 +195,31 @@ class Recorder:
             self._proc.kill()
             self._proc.wait()
             raise RuntimeError(f"recorder writer process did not start (got {line!r}); see its stderr")
+        if " live " in line:
+            self.live_url = line.split(" live ", 1)[1].strip()
+            log.info("live: open %s in the Foxglove app (Open connection -> Foxglove WebSocket)", self.live_url)
 
     @property
     def writer_pid(self) -> int | None:
         return None if self._proc is None else self._proc.pid
+
+    def shared_pipe_fd(self) -> int:
+        """A duplicate (inheritable) of the pipe's write end, for a child process that records a topic itself
+        (the bench witness): it writes whole frames ``_HEADER.pack(len(payload) + 10, TOPIC_ID[topic], t_ns) +
+        payload`` of at most PIPE_BUF bytes, each one ``write`` (atomic: never interleaved with ours)."""
+        if self._fd is None:
+            raise RuntimeError("recorder not started")
+        fd = os.dup(self._fd)
+        os.set_inheritable(fd, True)
+        return fd
+
+    def add_metadata(self, name: str, values: dict[str, Any]) -> None:
+        """A metadata record ``name`` known only once the run is under way (written at the end of the file)."""
+        if self._fd is None:
+            raise RuntimeError("recorder not started")
+        body = json.dumps({"metadata": {name: {str(k): str(v) for k, v in values.items()}}}).encode()
+        with self._lock:
+            self._write_large_locked(_HEADER.pack(len(body) + 10, CONTROL_TOPIC_ID, time.monotonic_ns()) + body)
 
     @property
     def dropped(self) -> int:
@@ -370,6 +398,66 @@ class Recorder:
 # The writer process
 # ====================================================================================================
 
+def _rope_m(attachments_b64: dict[str, str], default: float = 0.5) -> float:
+    """The suite's rope length (for the 3D scene), from the attached suite TOML."""
+    raw = attachments_b64.get(rs.SUITE_ATTACHMENT)
+    if raw is None:
+        return default
+    try:
+        from rcbench.harness.suite import parse_suite
+
+        return float(parse_suite(base64.b64decode(raw).decode()).environment.rope_m)
+    except Exception:        # a suite the writer cannot read still records
+        return default
+
+
+def monotonic_to_utc_offset_ns(samples: int = 16) -> tuple[int, int]:
+    """(CLOCK_REALTIME - CLOCK_MONOTONIC in ns, uncertainty in ns): the tightest of ``samples`` bracketed reads."""
+    best = None
+    for _ in range(samples):
+        a = time.monotonic_ns()
+        r = time.time_ns()
+        b = time.monotonic_ns()
+        if best is None or b - a < best[1]:
+            best = (r - (a + b) // 2, b - a)
+    return best
+
+
+class WallClock:
+    """Log times are UTC: ``log_time = t_ns (monotonic, as in the payload) + offset_ns``, one offset for the
+    whole file (so log times keep the monotonic stamps' order and spacing).  :meth:`check`, called at every
+    chunk flush, re-measures the offset: a drift beyond ``warn_ns`` (an NTP step or slew of the wall clock)
+    is reported once per further ``warn_ns`` and recorded in the file's ``clock`` metadata."""
+
+    def __init__(self, warn_ns: int = DRIFT_WARN_NS) -> None:
+        self.offset_ns, self.uncertainty_ns = monotonic_to_utc_offset_ns()
+        self.warn_ns = warn_ns
+        self.checks = 0
+        self.max_drift_ns = 0
+        self.last_drift_ns = 0
+        self._warned_at_ns = 0
+
+    def check(self) -> int | None:
+        """Re-measure; returns the drift (ns) if it crossed a new multiple of ``warn_ns``, else None."""
+        offset, _ = monotonic_to_utc_offset_ns(4)
+        drift = offset - self.offset_ns
+        self.checks += 1
+        self.last_drift_ns = drift
+        if abs(drift) > abs(self.max_drift_ns):
+            self.max_drift_ns = drift
+        if abs(drift) >= self._warned_at_ns + self.warn_ns:
+            self._warned_at_ns = abs(drift) // self.warn_ns * self.warn_ns
+            return drift
+        return None
+
+    def metadata(self) -> dict[str, str]:
+        return {"log_time": "UTC ns (CLOCK_REALTIME) = payload monotonic t_ns + monotonic_to_utc_offset_ns",
+                "monotonic_to_utc_offset_ns": str(self.offset_ns),
+                "offset_uncertainty_ns": str(self.uncertainty_ns), "drift_checks": str(self.checks),
+                "max_drift_ns": str(self.max_drift_ns), "last_drift_ns": str(self.last_drift_ns),
+                "drift_warn_ns": str(self.warn_ns)}
+
+
 class _Writer:
     def __init__(self, config: dict[str, Any]) -> None:
         from mcap.writer import CompressionType, Writer
@@ -384,8 +472,13 @@ class _Writer:
         self.sequence: dict[int, int] = {}
         self.messages = 0
         self.harness_stats: dict[str, Any] = {}
+        self.extra_metadata: dict[str, dict[str, str]] = {}     # Recorder.add_metadata, written at the end
         self.zenoh_samples = 0
         self.zenoh_mismatched = 0
+        self.clock = WallClock()
+        self.decoder = Decoder(_rope_m(config.get("attachments") or {}))
+        self.decode_errors = 0
+        self.live = _Live(int(config["live_port"])) if config.get("live_port") is not None else None
         bp = config.get("backplane")
         self.bench = bp["bench"] if bp else None
         meta = dict(config.get("metadata") or {})
@@ -394,6 +487,8 @@ class _Writer:
                              "format_version": rs.RECORDING_FORMAT_VERSION,
                              "start_monotonic_ns": str(time.monotonic_ns()),
                              "start_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                             "start_utc_ns": str(time.time_ns()),
+                             "monotonic_to_utc_offset_ns": str(self.clock.offset_ns),
                              "bench": self.bench or ""}
         for name, values in meta.items():
             self.mcap.add_metadata(name, {str(k): str(v) for k, v in values.items()})
@@ -422,31 +517,126 @@ class _Writer:
     def write(self, topic_name: str, t_ns: int, payload: bytes) -> None:
         cid = self.channel(topic_name)
         seq = self.sequence[cid] = self.sequence[cid] + 1
-        self.mcap.add_message(channel_id=cid, log_time=t_ns, publish_time=t_ns, data=payload, sequence=seq)
+        utc_ns = t_ns + self.clock.offset_ns
+        self.mcap.add_message(channel_id=cid, log_time=utc_ns, publish_time=utc_ns, data=payload, sequence=seq)
+        if self.live is not None:
+            self.live.log(topic_name, utc_ns, payload)
         self.messages += 1
+
+    def derive(self, decoded) -> None:
+        """Write the decoded messages of one record; a decoder bug costs the decoded copy, never the file."""
+        try:
+            for topic_name, t_ns, payload in decoded:
+                self.write(topic_name, t_ns, payload)
+        except Exception as exc:
+            self.decode_errors += 1
+            if self.decode_errors == 1:
+                log.exception("decoding failed (raw records are kept): %s", exc)
+
+    def event(self, t_ns: int, payload: bytes) -> None:
+        """A foxglove.Log on ``/events`` (monotonic timestamp) and its UTC copy on ``/log``."""
+        self.write("/events", t_ns, payload)
+        utc = log_with_utc(payload, self.clock.offset_ns)
+        if utc is not None:
+            self.write(rs.LOG_TOPIC, t_ns, utc)
+
+    def record(self, tid: int, t_ns: int, payload: bytes) -> None:
+        """One frame from the harness's pipe: the raw record, then what is decoded from it."""
+        if tid in _WIRE_TOPIC_IDS:
+            (ident,) = struct.unpack_from("<I", payload)
+            data = payload[4:]
+            topic_name = rs.TOPICS[tid].name
+            self.write(topic_name, t_ns, rs.encode_wire(t_ns, ident, payload_digest(data), data))
+            self.derive(self.decoder.wire(topic_name, t_ns, ident, data))
+        elif tid == _TID_EVENTS:
+            self.event(t_ns, payload)
+        else:
+            self.write(rs.TOPICS[tid].name, t_ns, payload)
+            self.derive(self.decoder.telemetry(rs.TOPICS[tid].name, t_ns, payload))
+            if tid == _TID_CYCLE:
+                self.derive(self.decoder.cycle(t_ns, t_ns + self.clock.offset_ns, payload))
 
     def zenoh_sample(self, t_ns: int, key: str, payload: bytes) -> None:
         self.zenoh_samples += 1
         topic_name = rs.topic_for_key(self.bench, key)
         topic = rs.TOPIC_BY_NAME[topic_name]
+        self.derive(self.decoder.telemetry(topic_name, t_ns, payload))
         if topic_name.endswith("/events"):
-            payload = rs.emulator_event_to_log(payload, key.split("/")[2], t_ns)
+            log_msg = rs.emulator_event_to_log(payload, key.split("/")[2], t_ns)
+            self.write(topic_name, t_ns, log_msg)
+            utc = log_with_utc(log_msg, self.clock.offset_ns)
+            if utc is not None:
+                self.write(rs.LOG_TOPIC, t_ns, utc)
+            return
         elif topic.layout is not None and len(payload) != topic.layout.size:
+            size = topic.layout.size
+            if payload and len(payload) % size == 0:     # a batch (backplane.SampleBatch): one message each
+                for i in range(0, len(payload), size):
+                    self.write(topic_name, t_ns, payload[i:i + size])
+                return
             self.zenoh_mismatched += 1
             topic_name, payload = "/zenoh/other", rs.encode_raw(key, payload)
         elif topic.schema_name == "rcbench/RawSample":
             payload = rs.encode_raw(key, payload)
         self.write(topic_name, t_ns, payload)
 
+    def check_clock(self) -> None:
+        drift = self.clock.check()
+        if drift is not None:
+            t_ns = time.monotonic_ns()
+            text = (f"wall clock moved {drift / 1e6:+.3f} ms against the monotonic clock since the start (NTP?); "
+                    f"log times keep the start offset")
+            self.event(t_ns, rs.foxglove_log(t_ns, "warning", text, "recorder"))
+
     def finish(self) -> None:
+        self.check_clock()
+        self.mcap.add_metadata("clock", self.clock.metadata())
+        for name, values in self.extra_metadata.items():
+            self.mcap.add_metadata(name, {str(k): str(v) for k, v in values.items()})
         self.mcap.add_metadata("recorder_stats", {
             "messages_written": str(self.messages), "zenoh_samples": str(self.zenoh_samples),
-            "zenoh_size_mismatches": str(self.zenoh_mismatched),
+            "zenoh_size_mismatches": str(self.zenoh_mismatched), "decode_errors": str(self.decode_errors),
             **{k: str(v) for k, v in self.harness_stats.items()}})
         self.mcap.finish()
+        if self.live is not None:
+            self.live.close()
         self.file.flush()
         os.fsync(self.file.fileno())
         self.file.close()
+
+
+LIVE_HOST = "127.0.0.1"                # the live server binds loopback only (passed explicitly: the SDK's
+DEFAULT_LIVE_PORT = 8765              # default is not a promise)
+
+
+class _Live:
+    """Foxglove WebSocket server in the writer process: every message written to the file is also
+    served live (same topics, schemas and UTC log times), never from the control process."""
+
+    def __init__(self, port: int) -> None:
+        import foxglove
+
+        self.fg = foxglove
+        self.context = foxglove.Context()
+        self.server = foxglove.start_server(name="rcbench", host=LIVE_HOST, port=port, context=self.context)
+        self.channels: dict[str, Any] = {}
+
+    def log(self, topic_name: str, utc_ns: int, payload: bytes) -> None:
+        ch = self.channels.get(topic_name)
+        if ch is None:
+            t = rs.TOPIC_BY_NAME[topic_name]
+            schema = self.fg.Schema(name=t.schema_name, encoding=t.schema_encoding, data=t.schema_bytes)
+            ch = self.channels[topic_name] = self.fg.Channel(topic_name, schema=schema,
+                                                             message_encoding=t.message_encoding,
+                                                             context=self.context)
+        ch.log(payload, log_time=utc_ns)
+
+    @property
+    def port(self) -> int:
+        return int(self.server.port)
+
+    def close(self) -> None:
+        self.server.stop()
 
 
 class _ZenohTap:
@@ -493,7 +683,7 @@ def _writer_main(read_fd: int) -> int:
     tap = None
     if config.get("backplane"):
         tap = _ZenohTap(BackplaneConfig(**config["backplane"]))
-    print("ready", flush=True)
+    print("ready" + (f" live ws://{LIVE_HOST}:{writer.live.port}" if writer.live else ""), flush=True)
     buf = bytearray()
     last_flush = time.monotonic_ns()
     eof = False
@@ -514,13 +704,11 @@ def _writer_main(read_fd: int) -> int:
                 payload = bytes(buf[pos + 14:pos + 4 + n])
                 pos += 4 + n
                 if tid == CONTROL_TOPIC_ID:
-                    writer.harness_stats.update(json.loads(payload))
-                elif tid in _WIRE_TOPIC_IDS:
-                    (ident,) = struct.unpack_from("<I", payload)
-                    data = payload[4:]
-                    writer.write(rs.TOPICS[tid].name, t_ns, rs.encode_wire(t_ns, ident, payload_digest(data), data))
+                    control = json.loads(payload)
+                    writer.extra_metadata.update(control.pop("metadata", {}))
+                    writer.harness_stats.update(control)
                 else:
-                    writer.write(rs.TOPICS[tid].name, t_ns, payload)
+                    writer.record(tid, t_ns, payload)
             del buf[:pos]
         if tap is not None:
             q = tap.queue
@@ -529,6 +717,7 @@ def _writer_main(read_fd: int) -> int:
         now = time.monotonic_ns()
         if now - last_flush >= writer.flush_period_ns:
             writer.mcap.flush()          # finishes the chunk: on disk (page cache) from here on
+            writer.check_clock()
             last_flush = now
     if tap is not None:
         tap.close()

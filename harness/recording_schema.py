@@ -1,4 +1,4 @@
-"""Every topic of an rcbench MCAP recording: name, schema, encodings, in one table (SPEC 7 "Recording").
+"""Every topic of an rcbench MCAP recording: name, schema, encodings, in one table (design.md §7).
 
 Encodings are ones Foxglove understands:
 
@@ -11,9 +11,11 @@ Encodings are ones Foxglove understands:
   followed by ``uint8[] data`` (uint32 length, then the bytes);
 * log lines are ``foxglove.Log`` (JSON); trial boundaries and status are JSON with a JSON schema.
 
-All timestamps are ``time.monotonic_ns()`` of the host (shared by every process on it); a message's
-MCAP ``log_time`` is the same ``t_ns`` (the harness's stamp, or the recorder's receive time for Zenoh
-telemetry, whose payload carries the publisher's own stamp).
+Every timestamp *in a payload* is ``time.monotonic_ns()`` of the host (shared by every process on it;
+the analysis uses these).  A message's MCAP ``log_time`` (and ``publish_time``) is wall-clock UTC
+nanoseconds: its ``t_ns`` (the harness's stamp, or the recorder's receive time for Zenoh telemetry, whose
+payload carries the publisher's own stamp) plus the file's one ``monotonic_to_utc_offset_ns``, recorded
+with its drift checks in the ``clock`` metadata (see :class:`rcbench.harness.recorder.WallClock`).
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ import json
 import struct
 from dataclasses import dataclass
 
-from rcbench.protocols.crane import CraneState, FaultBits
+from rcbench.protocols.crane import CRANE_TRUTH, CraneState, FaultBits
+from rcbench.protocols.iiwa import IIWA_TRUTH, N_JOINTS
 from rcbench.protocols.backplane import (
     CONTACT_FORCE, EE_POSITION, EMULATOR_NAMES, PLANT_TRUTH, TROLLEY_POSITION, WIRE_EVENT, SampleLayout,
 )
@@ -91,6 +94,20 @@ TRIAL_SCHEMA = {
     "properties": {"kind": {"type": "string", "enum": ["start", "end"]}, "t_ns": {"type": "integer"},
                    "trial": {"type": "string"}, "spec": {"type": "object"}, "outcome": {"type": "object"}},
 }
+WITNESS_SCHEMA = {
+    "title": "rcbench.Witness", "type": "object",
+    "description": "Bench-health witness sample (harness/witness.py): cumulative per-CPU steal ticks, per-process "
+                   "and per-thread run-queue wait (ns), and the canaries' late wake-ups [cpu, deadline_ns, wake_ns] since the last sample",
+    "properties": {"t_ns": {"type": "integer"}, "tick_ns": {"type": "integer"},
+                   "steal_ticks": {"type": "array", "items": {"type": "integer"}},
+                   "runq_ns": {"type": "object", "additionalProperties": {"type": "integer"}},
+                   "runq_thread_ns": {"type": "object", "description": "per process in the loop: 'tid name' -> "
+                                      "cumulative run-queue wait (ns) of each live thread",
+                                      "additionalProperties": {"type": "object",
+                                                               "additionalProperties": {"type": "integer"}}},
+                   "late": {"type": "array", "items": {"type": "array", "items": {"type": "integer"}}},
+                   "canaries": {"type": "object"}},
+}
 STATUS_SCHEMA = {"title": "rcbench.Status", "type": "object",
                  "description": "An emulator's JSON status/fault record, stored as received"}
 
@@ -104,19 +121,40 @@ class Topic:
 
     name: str
     schema_name: str
-    schema_encoding: str          # "ros1msg" | "jsonschema"
-    message_encoding: str         # "ros1" | "json"
-    schema_text: str
+    schema_encoding: str          # "ros1msg" | "jsonschema" | "protobuf"
+    message_encoding: str         # "ros1" | "json" | "protobuf"
+    schema_text: str              # "" for protobuf: the schema comes from the Foxglove SDK (foxglove.messages)
     layout: SampleLayout | None = None
     prefix: SampleLayout | None = None
+    rate: str = ""                # for the README's topic table
+    purpose: str = ""
 
     @property
     def schema_bytes(self) -> bytes:
+        if self.schema_encoding == "protobuf":
+            import foxglove.messages
+
+            return getattr(foxglove.messages, self.schema_name.split(".", 1)[1]).get_schema().data
         return self.schema_text.encode()
 
 
 def _ros1(name: str, schema_name: str, layout: SampleLayout) -> Topic:
     return Topic(name, schema_name, "ros1msg", "ros1", layout.ros1msg_schema(), layout=layout)
+
+
+def _ros1_doc(name: str, schema_name: str, layout: SampleLayout, doc: str, field_docs: dict[str, str],
+              rate: str = "", purpose: str = "") -> Topic:
+    """A fixed-layout topic whose ROS 1 definition carries its description and each field's unit/meaning as
+    comments (Foxglove shows the fields; the comments change nothing on the wire)."""
+    lines = [f"# {line}" for line in doc.splitlines()]
+    lines += [f"{line}  # {field_docs[n]}" if n in field_docs else line
+              for line, (n, _) in zip(layout.ros1msg_schema().splitlines(), layout.fields)]
+    return Topic(name, schema_name, "ros1msg", "ros1", "\n".join(lines) + "\n", layout=layout, rate=rate,
+                 purpose=purpose)
+
+
+def _protobuf(name: str, schema_name: str, rate: str, purpose: str) -> Topic:
+    return Topic(name, schema_name, "protobuf", "protobuf", "", rate=rate, purpose=purpose)
 
 
 def _wire(name: str) -> Topic:
@@ -149,6 +187,85 @@ def _emulator_topics(emulator: str) -> list[Topic]:
     ]
 
 
+# --- decoded channels (the recorder's writer process decodes the raw records above; see recording_decode) --
+
+_JOINTS = tuple(range(1, N_JOINTS + 1))
+_WRENCH = ("Fx_N", "Fy_N", "Fz_N", "Tx_Nm", "Ty_Nm", "Tz_Nm")
+#: The iiwa command datagram (PC -> robot) in SI units: flange position (m, converted from the wire's mm)
+#: and KUKA ZYX Euler angles A, B, C (rad).
+IIWA_COMMAND = SampleLayout("iiwa_command", (("t_ns", "q"), ("x_m", "d"), ("y_m", "d"), ("z_m", "d"),
+                                             ("A_rad", "d"), ("B_rad", "d"), ("C_rad", "d")), finite=False)
+#: The iiwa state datagram (robot -> PC): joints a1..a7, the wrench as the robot reports it (the load ON the
+#: robot, world frame) and in the scheme's sign (``scheme_*``: + when the robot pushes along +axis).
+IIWA_STATE = SampleLayout("iiwa_state", (
+    ("t_ns", "q"), *((f"a{j}_pos_rad", "d") for j in _JOINTS), *((f"a{j}_torque_Nm", "d") for j in _JOINTS),
+    *((f"a{j}_ext_torque_Nm", "d") for j in _JOINTS), *((w, "d") for w in _WRENCH),
+    *((f"scheme_{w}", "d") for w in _WRENCH)), finite=False)
+IIWA_STATE_SIZE = 8 * (3 * N_JOINTS + 6)     # the wire datagram (27 float64)
+IIWA_COMMAND_SIZE = 8 * 6
+
+_UNIT_SUFFIX = {"%": "pct", "mm": "mm", "m": "m", "m/s": "mps", "s": "s", "ms": "ms", "N": "N", "deg": "deg"}
+
+
+def can_field_name(signal) -> str:
+    """A DBC signal's field name: the signal name with its DBC unit (``TrolleyPosition_mm``)."""
+    unit = (signal.unit or "").strip()
+    return f"{signal.name}_{_UNIT_SUFFIX.get(unit, unit.replace('/', 'p'))}" if unit else signal.name
+
+
+def _can_topics() -> tuple[dict[int, tuple[str, object]], list[Topic]]:
+    """One topic per DBC message: ``t_ns``, every signal (physical value, float64, unit in the name) and
+    ``crc_ok`` (1 if the frame's CRC matches)."""
+    from rcbench.protocols.crane import load_dbc
+
+    by_id, topics = {}, []
+    for msg in load_dbc().messages:
+        layout = SampleLayout(f"can_{msg.name}", (("t_ns", "q"), *((can_field_name(sig), "d") for sig in msg.signals),
+                                                  ("crc_ok", "B")), finite=False)
+        docs = {can_field_name(sig): f"[{sig.unit or '-'}] {(sig.comment or '').splitlines()[0][:160]}"
+                for sig in msg.signals}
+        docs["t_ns"] = "monotonic ns of the harness's send / receive stamp"
+        name = f"/crane/can/{msg.name}"
+        topics.append(_ros1_doc(name, f"rcbench/can/{msg.name}", layout,
+                                f"CAN 0x{msg.frame_id:03X} {msg.name} decoded with crane.dbc", docs,
+                                rate="crane period" if msg.name == "CraneCommand" else "PLC feedback period",
+                                purpose=f"{msg.name} signals in DBC units"))
+        by_id[msg.frame_id] = (name, msg, layout)
+    return by_id, topics
+
+
+CAN_DECODED, _CAN_TOPICS = _can_topics()
+IIWA_TRUTH_TOPIC, CRANE_TRUTH_TOPIC = "/iiwa/truth", "/crane/truth"
+#: Foxglove log with wall-clock (UTC) timestamps: every /events and emulator event, for the Log panel.
+LOG_TOPIC = "/log"
+SCENE_TRANSFORMS, SCENE_UPDATE = "/scene/transforms", "/scene/entities"
+SCENE_PERIOD_NS = 33_000_000        # ~30 Hz
+
+DECODED_TOPICS: tuple[Topic, ...] = (
+    _ros1_doc("/iiwa/command", "rcbench/IiwaCommand", IIWA_COMMAND,
+              "iiwa command datagram (PC -> robot), decoded: flange pose in m and rad (KUKA ZYX Euler)",
+              {"t_ns": "monotonic ns of the harness's send", "x_m": "m (wire: mm)", "y_m": "m (wire: mm)",
+               "z_m": "m (wire: mm)"}, "robot command period", "pose the harness commands"),
+    _ros1_doc("/iiwa/state", "rcbench/IiwaState", IIWA_STATE,
+              "iiwa state datagram (robot -> PC), decoded. Fx_N..Tz_Nm: the wrench as the robot reports it\n"
+              "(load ON the robot, world frame); scheme_*: the same in the scheme's sign (+ = robot pushes +axis)",
+              {"t_ns": "monotonic ns of the harness's receive"}, "state period (4 or 36 ms)",
+              "joints, torques, external wrench (both signs)"),
+    _ros1_doc(IIWA_TRUTH_TOPIC, "rcbench/IiwaTruth", IIWA_TRUTH,
+              "the iiwa emulator's truth (decoded /emulator/iiwa/truth): commanded and actual flange position,\n"
+              "velocity, true and reported contact force", {"t_ns": "monotonic ns, the emulator's tick"},
+              "4 ms", "what the emulated robot did"),
+    _ros1_doc(CRANE_TRUTH_TOPIC, "rcbench/CraneTruth", CRANE_TRUTH,
+              "the crane emulator's truth (decoded /emulator/crane/truth): per axis commanded and actual speed\n"
+              "and position (world frame: trolley x, bridge y, hoist z); state = CraneState, faults = FaultBits",
+              {"t_ns": "monotonic ns, the emulator's tick"}, "4 ms", "what the emulated crane did"),
+    *_CAN_TOPICS,
+    Topic(LOG_TOPIC, "foxglove.Log", "jsonschema", "json", json.dumps(FOXGLOVE_LOG_SCHEMA), rate="events",
+          purpose="every event with a UTC timestamp (Log panel)"),
+    _protobuf(SCENE_TRANSFORMS, "foxglove.FrameTransforms", "30 Hz", "world, trolley, rope, payload, flange frames"),
+    _protobuf(SCENE_UPDATE, "foxglove.SceneUpdate", "30 Hz", "3D scene: rail, trolley, rope, payload, flange, force"),
+)
+
 TOPICS: tuple[Topic, ...] = tuple([
     _ros1("/control/cycle", "rcbench/ControlCycle", CONTROL_CYCLE),
     _ros1("/control/timing", "rcbench/ControlTiming", CONTROL_TIMING),
@@ -161,6 +278,8 @@ TOPICS: tuple[Topic, ...] = tuple([
     _ros1("/emulator/crane/trolley_position", "rcbench/TrolleyPosition", TROLLEY_POSITION),
     *[t for name in EMULATOR_NAMES for t in _emulator_topics(name)],
     _raw("/zenoh/other"),
+    _json("/bench/witness", WITNESS_SCHEMA),
+    *DECODED_TOPICS,
 ])
 TOPIC_BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 #: Small integer id of each topic on the recorder's pipe (index in TOPICS).

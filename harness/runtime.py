@@ -26,10 +26,13 @@ from typing import Callable, Protocol
 from rcbench.controllers.admittance import CraneAdmittance, RobotAdmittance
 from rcbench.controllers.limits import ForceFilter, VelocityLimiter
 from rcbench.controllers.trajectory import Trapezoid
-from rcbench.harness.recording_schema import OVERRUN_COMPUTE, OVERRUN_LATE_WAKE, OVERRUN_PREEMPTED
-from rcbench.harness.scheduler import PeriodicScheduler, Wake
+from rcbench.harness.scheduler import REAL_CLOCK, Clock, CommandCadence, PeriodicScheduler, Wake, cycle_overrun_flags
 from rcbench.harness.suite import Suite, TrialSpec
 from rcbench.harness.supervisor import CycleInputs, Stop, Supervisor
+from rcbench.protocols.crane import STATUS_PERIOD_S, CraneState, FaultBits
+
+#: the PLC faults that stay latched until an Enable edge at standstill
+LATCHED_FAULTS = FaultBits.WATCHDOG | FaultBits.ESTOP
 
 PROGRESS_PERIOD_S = 0.25
 VXR_BASELINE_NS = 30_000_000     # robot velocity from positions at least 30 ms apart
@@ -66,12 +69,14 @@ class TrialOutcome:
     reason: str = ""
     duration_s: float = 0.0
     cycles: int = 0
-    late_wakeups: int = 0            # deadlines skipped because the platform woke the loop late
+    late_wakeups: int = 0            # wake-ups that skipped deadlines (whatever made them late)
+    overruns: int = 0                # cycles over the period + deadlines skipped (the analysis's loop_overruns)
     extra: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         return {"completed": self.completed, "stop_code": self.stop_code, "stop_reason": self.reason or None,
-                "duration_s": self.duration_s, "cycles": self.cycles, "late_wakeups": self.late_wakeups, **self.extra}
+                "duration_s": self.duration_s, "cycles": self.cycles, "late_wakeups": self.late_wakeups,
+                "overruns": self.overruns, **self.extra}
 
 
 class Phase(Protocol):
@@ -128,17 +133,19 @@ class MovePhase:
 
 
 class HoldPhase:
-    """Robot holds, crane at zero speed (enabled): between trials and while waiting."""
+    """Robot holds, crane at zero speed (enabled): between trials and while waiting (for ``duration_s``, or
+    until ``until()`` says so)."""
 
-    def __init__(self, name: str, duration_s: float) -> None:
+    def __init__(self, name: str, duration_s: float, until: Callable[[], bool] | None = None) -> None:
         self.name = name
         self.duration_s = duration_s
+        self.until = until
 
     def commands(self, dt_s, t_s, m):
         return 0.0, 0.0, {"v_xd": 0.0, "v_ar": 0.0, "force_filtered": m.force_N, "v_ac": 0.0}
 
     def done(self, t_s, m):
-        return t_s >= self.duration_s
+        return t_s >= self.duration_s or (self.until is not None and self.until())
 
 
 class ControlRuntime:
@@ -146,7 +153,7 @@ class ControlRuntime:
 
     def __init__(self, suite: Suite, iiwa, crane, recorder, *, dead_emulators: Callable[[], tuple[str, ...]] | None = None,
                  align_plant: Callable[[], None] | None = None, progress: Progress | None = None,
-                 method: str = "euler", spin_s: float = 0.0003) -> None:
+                 method: str = "euler", spin_s: float = 0.0003, clock: Clock = REAL_CLOCK) -> None:
         self.suite = suite
         self.iiwa = iiwa
         self.crane = crane
@@ -157,11 +164,12 @@ class ControlRuntime:
         self.method = method
         self.period_s = suite.period_s
         self.spin_s = spin_s
+        self.clock = clock
         self.m = Measurements()
         self.robot_limiter = VelocityLimiter(suite.supervisor.max_robot_speed_mps)
         self.crane_limiter = VelocityLimiter(suite.supervisor.max_crane_speed_mps)
-        self.crane_every = max(1, round(suite.crane_command_period_s / suite.period_s))
-        self.robot_every = max(1, round(suite.robot_command_period_s / suite.period_s))
+        self.crane_cadence = CommandCadence(suite.crane_command_period_s, suite.period_s)
+        self.robot_cadence = CommandCadence(suite.robot_command_period_s, suite.period_s)
         self._unsent_dx_m = 0.0
         self.cycle = 0
         self.x_cmd_m = math.nan
@@ -179,31 +187,31 @@ class ControlRuntime:
             if self.iiwa.latest is None:
                 time.sleep(0.005)
                 continue
+            self.iiwa.check_held_pose()   # before anything is sent to either device
             self._send_crane(0.0, enable=True)
             time.sleep(0.01)
         else:
             missing = [n for n, ok in (("robot state", self.iiwa.latest is not None),
                                        ("crane status", self.m.last_crane_status_ns is not None)) if not ok]
             raise ConnectionError(f"no {' and no '.join(missing)} within {timeout_s:g} s")
+        self.iiwa.check_held_pose()       # refuses (naming the misconfiguration) before any robot datagram
         self.iiwa.reset_increments()      # start pose = FK of the measured joints
         self.x_cmd_m = self.iiwa.commanded_pose().position_m[0]
-        self._record_udp_tx(self.iiwa.hold())
+        first = self.hold(0.0, "first datagram")   # the held pose, through the limiter and the supervisor
+        if not first.completed:
+            raise ConnectionError(f"first datagram refused by the supervisor: {first.reason}")
         self.rec.event("info", f"connected: robot at x = {self.x_cmd_m:.4f} m, crane state {self.m.crane_state}")
 
     # --- phases --------------------------------------------------------------------------------------
-    def run_trial(self, spec: TrialSpec, retry_on_stall_ms: float | None = None) -> TrialOutcome:
-        """One trial.  ``retry_on_stall_ms``: if the platform stalled the loop at least this long, the
-        outcome is marked ``superseded`` (the caller runs the trial again; both attempts are recorded)."""
+    def run_trial(self, spec: TrialSpec, attempt: int = 1) -> TrialOutcome:
+        """One attempt of one trial (the caller decides on another attempt from the analysis)."""
         if self.align_plant is not None:
             self.align_plant()
         self._reset_trial_measurements()
         self.rec.trial_start(spec.name, spec.to_dict() | {"x_start_m": self.x_cmd_m, "period_s": self.period_s,
-                                                         "method": self.method})
+                                                         "method": self.method, "attempt": attempt})
         outcome = self.run_phase(TrialPhase(self.suite, spec, self.method))
-        stall_ms = outcome.extra["platform_stall_ms"]
-        if retry_on_stall_ms is not None and stall_ms >= retry_on_stall_ms:
-            outcome.extra["superseded"] = (f"platform stall of {stall_ms:.1f} ms (>= {retry_on_stall_ms:g} ms): "
-                                           f"trial run again")
+        outcome.extra["attempt"] = attempt
         self.rec.trial_end(spec.name, outcome.as_dict())
         return outcome
 
@@ -216,81 +224,79 @@ class ControlRuntime:
         """
         return self.run_phase(MovePhase("move to start", self.x_cmd_m, self.suite.start_x_m))
 
-    def hold(self, duration_s: float, name: str = "hold") -> TrialOutcome:
-        return self.run_phase(HoldPhase(name, duration_s))
+    def hold(self, duration_s: float, name: str = "hold", until: Callable[[], bool] | None = None) -> TrialOutcome:
+        return self.run_phase(HoldPhase(name, duration_s, until))
 
     def run_phase(self, phase: Phase) -> TrialOutcome:
+        if self.m.crane_faults & LATCHED_FAULTS:
+            # an earlier stop left the PLC's fault latched: every phase starts with it cleared (an ESTOP
+            # still open stays latched, and the supervisor stops the phase naming it)
+            self.reenable_crane()
         dt = self.period_s
         supervisor = Supervisor(self.suite.supervisor, dt)
-        scheduler = PeriodicScheduler(dt, self.spin_s)
-        rec, iiwa = self.rec, self.iiwa
+        scheduler = PeriodicScheduler(dt, self.spin_s, self.clock)
+        clock, rec = self.clock, self.rec
         next_progress = 0.0
         t = 0.0
-        cycles = 0
+        cycles = overruns = 0
         stop: Stop | None = None
         x_r0, x_c0 = self.m.x_r_m, self.m.x_c_m
-        stall_ns = 0          # the longest platform stall seen: a late wake-up, or time spent off the CPU
         # The caller keeps the garbage collector off for the whole suite (scheduler.GcPause).
         scheduler.start()
         while True:
             wake: Wake = scheduler.wait()
             now = wake.wake_ns
-            cpu_start = time.thread_time_ns()
-            t = (wake.cycle) * dt
-            self._drain(now)
-            m = self.m
-            v_cmd, v_crane, extra = phase.commands(dt * (1 + wake.missed), t, m)
-            v_cmd = self.robot_limiter.step(dt, v_cmd)
-            v_crane = self.crane_limiter.step(dt, v_crane)
-            x_next = self.x_cmd_m + v_cmd * dt * (1 + wake.missed)
-            dead = self.dead_emulators() if cycles % 10 == 0 else ()
-            stop = supervisor.check(CycleInputs(now, m.force_N, v_cmd, x_next, v_crane, m.last_state_ns,
-                                                m.last_crane_status_ns, m.crane_faults, m.crane_fault_names,
-                                                dead))
-            if stop is None:
-                self._unsent_dx_m += x_next - self.x_cmd_m
-                self.x_cmd_m = x_next
-                if self.cycle % self.robot_every == 0:
-                    # the increments since the last datagram; the wire carries the absolute pose
-                    self._record_udp_tx(iiwa.send_increment(self._unsent_dx_m))
-                    self._unsent_dx_m = 0.0
-                if self.cycle % self.crane_every == 0:
-                    self._send_crane(v_crane, enable=True)
-                    self.v_ac_sent = v_crane
-            else:
-                v_cmd = 0.0
-            rec.cycle(now, self.cycle, t, extra["v_xd"], extra["v_ar"], v_cmd, self.x_cmd_m, m.x_r_m,
-                      m.v_xr_mps, m.force_N, extra["force_filtered"], extra["v_ac"], self.v_ac_sent, m.x_c_m,
-                      m.v_c_mps, (now - m.last_state_ns) / 1e9 if m.last_state_ns else math.nan,
-                      m.crane_state, m.crane_faults, int(stop.code) if stop else 0)
-            compute_ns = time.monotonic_ns() - now
-            cpu_ns = time.thread_time_ns() - cpu_start
-            overrun = OVERRUN_LATE_WAKE if wake.missed else 0
-            if compute_ns > scheduler.period_ns:
-                # Ours only if the thread really was busy; a stall from outside shows as wall >> CPU time.
-                overrun |= OVERRUN_COMPUTE if cpu_ns > scheduler.period_ns // 2 else OVERRUN_PREEMPTED
-            rec.timing(self.cycle, wake.scheduled_ns, now, compute_ns, cpu_ns, overrun)
-            # A cycle this long (normal: < 1 ms) is a stall whatever the CPU clock says: a VM may charge
-            # host-stolen time to the running thread.  Its verdict still comes from the analysis.
-            stall_ns = max(stall_ns, wake.error_ns if wake.missed else 0, compute_ns - cpu_ns,
-                           compute_ns if compute_ns > scheduler.period_ns else 0)
+            cpu_start = clock.thread_time_ns()
+            t = wake.last_cycle * dt          # the latest deadline this cycle covers (skipped ones included)
+            stop = self._cycle(phase, supervisor, now, t, dt * (1 + wake.missed), cycles)
+            compute_ns = clock.monotonic_ns() - now
+            overrun = cycle_overrun_flags(wake, compute_ns, scheduler.period_ns)
+            rec.timing(self.cycle, wake.scheduled_ns, now, compute_ns, clock.thread_time_ns() - cpu_start, overrun)
+            overruns += wake.missed + (compute_ns > scheduler.period_ns)
             self.cycle += 1 + wake.missed
             cycles += 1
-            if stop is not None:
-                break
-            if phase.done(t, m):
+            if stop is not None or phase.done(t, self.m):
                 break
             if self.progress is not None and t >= next_progress:
                 next_progress = self._update_progress(scheduler, phase, t, next_progress)
         if stop is not None:
             self.safe_stop(stop)
         outcome = TrialOutcome(phase.name, stop is None, int(stop.code) if stop else 0, stop.reason if stop else "",
-                               t, cycles, scheduler.late_wakeups,
-                               {"x_r_travel_m": self.m.x_r_m - x_r0, "x_c_travel_m": self.m.x_c_m - x_c0,
-                                "platform_stall_ms": stall_ns / 1e6})
+                               t, cycles, scheduler.late_wakeups, overruns,
+                               {"x_r_travel_m": self.m.x_r_m - x_r0, "x_c_travel_m": self.m.x_c_m - x_c0})
         if stop is not None:
             self.rec.event("error", f"{phase.name}: supervisor stop: {stop.reason}", stop_code=int(stop.code))
         return outcome
+
+    def _cycle(self, phase: Phase, supervisor: Supervisor, now: int, t: float, dt_s: float, cycles: int) -> Stop | None:
+        """One control cycle's work: read, compute, supervise, send, record.  ``dt_s``: the time since the
+        previous cycle's deadline (more than a period after skipped deadlines)."""
+        self._drain(now)
+        m = self.m
+        v_cmd, v_crane, extra = phase.commands(dt_s, t, m)
+        v_cmd = self.robot_limiter.step(self.period_s, v_cmd)
+        v_crane = self.crane_limiter.step(self.period_s, v_crane)
+        x_next = self.x_cmd_m + v_cmd * dt_s
+        dead = self.dead_emulators() if cycles % 10 == 0 else ()
+        stop = supervisor.check(CycleInputs(now, m.force_N, v_cmd, x_next, v_crane, m.last_state_ns,
+                                            m.last_crane_status_ns, m.crane_faults, m.crane_fault_names, dead))
+        if stop is None:
+            self._unsent_dx_m += x_next - self.x_cmd_m
+            self.x_cmd_m = x_next
+            if self.robot_cadence.due(self.cycle):
+                # the increments since the last datagram; the wire carries the absolute pose
+                self._record_udp_tx(self.iiwa.send_increment(self._unsent_dx_m))
+                self._unsent_dx_m = 0.0
+            if self.crane_cadence.due(self.cycle):
+                self._send_crane(v_crane, enable=True)
+                self.v_ac_sent = v_crane
+        else:
+            v_cmd = 0.0
+        self.rec.cycle(now, self.cycle, t, extra["v_xd"], extra["v_ar"], v_cmd, self.x_cmd_m, m.x_r_m,
+                       m.v_xr_mps, m.force_N, extra["force_filtered"], extra["v_ac"], self.v_ac_sent, m.x_c_m,
+                       m.v_c_mps, (now - m.last_state_ns) / 1e9 if m.last_state_ns else math.nan,
+                       m.crane_state, m.crane_faults, int(stop.code) if stop else 0)
+        return stop
 
     def _update_progress(self, scheduler: PeriodicScheduler, phase: Phase, t: float, next_progress: float) -> float:
         """Refresh the progress display only in slack that outlasts the slowest refresh seen so far.
@@ -302,10 +308,10 @@ class ControlRuntime:
         if scheduler.time_to_next_deadline_ns() < self._progress_cost_ns + margin_ns:
             return next_progress                      # no room in this cycle: try the next one
         m = self.m
-        t0 = time.monotonic_ns()
+        t0 = self.clock.monotonic_ns()
         self.progress.update(phase.name, t, phase.duration_s,
                              f"F {m.force_N:6.1f} N  v_xr {m.v_xr_mps:+.3f}  v_c {m.v_c_mps:+.3f} m/s")
-        cost = time.monotonic_ns() - t0
+        cost = self.clock.monotonic_ns() - t0
         # remember the slowest refresh, forgetting slowly so one outlier does not silence the display
         self._progress_cost_ns = max(cost, int(self._progress_cost_ns * 0.95))
         return t + PROGRESS_PERIOD_S
@@ -324,11 +330,26 @@ class ControlRuntime:
         self._send_crane(0.0, enable=False)
         self.v_ac_sent = 0.0
 
-    def reenable_crane(self) -> None:
-        """An enable edge (low, then high) clears a latched PLC fault."""
-        self._send_crane(0.0, enable=False)
-        time.sleep(self.suite.crane_command_period_s)
-        self._send_crane(0.0, enable=True)
+    def reenable_crane(self, timeout_s: float = 5.0) -> None:
+        """An enable edge (low, then high) clears a latched PLC fault -- once the crane stands still: a PLC
+        that is still stopping ignores the edge (and the fault stays latched), so Enable stays low until
+        the status leaves STOPPING (or ``timeout_s``); then high until a status frame shows the fault
+        cleared (at most 10 status periods), so the next phase never judges the frame from before it.
+        Each wait starts with a few status periods: the status read just after the change may predate it."""
+        self._feed_crane(False, lambda: self.m.crane_state != CraneState.STOPPING, 3 * STATUS_PERIOD_S, timeout_s)
+        self._feed_crane(True, lambda: not self.m.crane_faults, 2 * STATUS_PERIOD_S, 10 * STATUS_PERIOD_S)
+
+    def _feed_crane(self, enable: bool, done: Callable[[], bool], min_s: float, max_s: float) -> None:
+        """Zero speed with ``enable`` at the command period, the status read each time, until ``done()``
+        after at least ``min_s`` (or ``max_s``)."""
+        t0 = time.monotonic()
+        while True:
+            self._send_crane(0.0, enable=enable)
+            time.sleep(self.suite.crane_command_period_s)
+            self._drain(time.monotonic_ns())
+            waited_s = time.monotonic() - t0
+            if waited_s >= min_s and done() or waited_s > max_s:
+                return
 
     # --- I/O -------------------------------------------------------------------------------------------
     def _reset_trial_measurements(self) -> None:
@@ -361,7 +382,7 @@ class ControlRuntime:
             m.crane_state = int(status.state)
             m.crane_faults = int(status.faults)
             m.crane_fault_names = (status.faults.name or str(status.faults)) if status.faults else ""
-        x_c = self.crane.latest_trolley_m
+        x_c = self.crane.latest_robot_x_m
         if x_c is not None and self.crane.latest_position_ns is not None:
             t_c = self.crane.latest_position_ns
             if m._prev_crane is not None and t_c != m._prev_crane[0]:
@@ -373,7 +394,7 @@ class ControlRuntime:
             m.x_c_m = x_c
 
     def _send_crane(self, v_mps: float, enable: bool) -> None:
-        sent = self.crane.send_command(v_mps, enable=enable)
+        sent = self.crane.send_robot_x(v_mps, enable=enable)
         self.rec.wire("/wire/can/tx", sent.t_ns, sent.can_id, sent.data)
 
     def _record_udp_tx(self, sent) -> None:

@@ -35,21 +35,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dt", type=float, default=0.004, help="fixed step, s (paper: 0.004)")
     parser.add_argument("--method", choices=("euler", "tustin"), default="euler",
                         help="discretisation (paper: Euler)")
+    parser.add_argument("--only", choices=GROUPS, action="append", default=None, metavar="GROUP",
+                        help=f"run only this group (repeatable; default all): {', '.join(GROUPS)}")
 
 
-def run_all(dt_s: float = 0.004, method: str = "euler") -> dict[str, SimResult]:
-    """Every run of the command, by name."""
+#: The command's groups of runs: the paper's 20 s scenario (Fig. 7), the velocity-control comparison,
+#: the experiment's trapezoids.
+GROUPS = ("paper", "comparison", "experiment")
+
+
+def run_all(dt_s: float = 0.004, method: str = "euler", groups: tuple[str, ...] = GROUPS) -> dict[str, SimResult]:
+    """Every run of the given groups, by name (the comparison includes the paper's scenario it is set
+    beside)."""
     runs: dict[str, SimResult] = {}
-    runs["paper_simulation"] = simulate_scheme(PAPER_SIMULATION, PAPER_SIMULATION_PROFILE, dt_s, method)
-    slow_crane = replace(PAPER_SIMULATION, tau_c_s=4.0)
-    runs["scheme_tau_c_4"] = simulate_scheme(slow_crane, PAPER_SIMULATION_PROFILE, dt_s, method)
-    runs["velocity_control_tau_c_4"] = simulate_velocity_control(slow_crane, PAPER_SIMULATION_PROFILE, dt_s, method)
-    for v_peak in PAPER_EXPERIMENT_PEAKS_MPS:
-        profile = Trapezoid(v_peak_mps=v_peak)
-        tag = f"{v_peak:.3f}".replace(".", "p")
-        runs[f"experiment_{tag}_linear"] = simulate_scheme(PAPER_EXPERIMENT, profile, dt_s, method)
-        runs[f"experiment_{tag}_pendulum"] = simulate_scheme(
-            PAPER_EXPERIMENT, profile, dt_s, method, plant=DynamicPendulum(EXPERIMENT_PENDULUM))
+    if "paper" in groups or "comparison" in groups:
+        runs["paper_simulation"] = simulate_scheme(PAPER_SIMULATION, PAPER_SIMULATION_PROFILE, dt_s, method)
+    if "comparison" in groups:
+        slow_crane = replace(PAPER_SIMULATION, tau_c_s=4.0)
+        runs["scheme_tau_c_4"] = simulate_scheme(slow_crane, PAPER_SIMULATION_PROFILE, dt_s, method)
+        runs["velocity_control_tau_c_4"] = simulate_velocity_control(slow_crane, PAPER_SIMULATION_PROFILE, dt_s,
+                                                                     method)
+    if "experiment" in groups:
+        for v_peak in PAPER_EXPERIMENT_PEAKS_MPS:
+            profile = Trapezoid(v_peak_mps=v_peak)
+            tag = f"{v_peak:.3f}".replace(".", "p")
+            runs[f"experiment_{tag}_linear"] = simulate_scheme(PAPER_EXPERIMENT, profile, dt_s, method)
+            runs[f"experiment_{tag}_pendulum"] = simulate_scheme(
+                PAPER_EXPERIMENT, profile, dt_s, method, plant=DynamicPendulum(EXPERIMENT_PENDULUM))
     return runs
 
 
@@ -78,13 +90,19 @@ def write_figures(runs: dict[str, SimResult], out: Path) -> list[Path]:
     def column(title, result):
         return title, result.t_s, result.signals()
 
-    figures = [paper_layout_figure([column("Collaborative scheme, $\\tau_c$ = 0.1 s (paper Fig. 7)",
-                                           runs["paper_simulation"])], out / "simulation_paper.png"),
-               paper_layout_figure([column("admittance scheme, $\\tau_c$ = 0.1 s", runs["paper_simulation"]),
-                                    column("(a-c) admittance scheme, $\\tau_c$ = 4 s", runs["scheme_tau_c_4"]),
-                                    column("(d-f) velocity control, $\\tau_c$ = 4 s", runs["velocity_control_tau_c_4"])],
-                                   out / "comparison_velocity_control.png")]
+    figures = []
+    if "paper_simulation" in runs:
+        figures.append(paper_layout_figure([column("Collaborative scheme, $\\tau_c$ = 0.1 s (paper Fig. 7)",
+                                                   runs["paper_simulation"])], out / "simulation_paper.png"))
+    if "scheme_tau_c_4" in runs:
+        figures.append(paper_layout_figure(
+            [column("admittance scheme, $\\tau_c$ = 0.1 s", runs["paper_simulation"]),
+             column("(a-c) admittance scheme, $\\tau_c$ = 4 s", runs["scheme_tau_c_4"]),
+             column("(d-f) velocity control, $\\tau_c$ = 4 s", runs["velocity_control_tau_c_4"])],
+            out / "comparison_velocity_control.png"))
     experiment = [k for k in runs if k.startswith("experiment_") and k.endswith("_linear")]
+    if not experiment:
+        return figures
     columns, overlays = [], []
     for j, key in enumerate(experiment):
         v = key.split("_")[1].replace("p", ".")
@@ -101,14 +119,18 @@ def run(args: argparse.Namespace) -> int:
 
     console = Console(width=None if Console().is_terminal else 140)
     out = args.out or Path("runs") / f"simulate-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    groups = tuple(dict.fromkeys(args.only)) if args.only else GROUPS
     t0 = time.perf_counter()
-    runs = run_all(args.dt, args.method)       # validates dt before anything is written
+    runs = run_all(args.dt, args.method, groups)       # validates dt before anything is written
     t_sim = time.perf_counter() - t0
     out.mkdir(parents=True, exist_ok=True)
     figures = write_figures(runs, out)
+    t_fig = time.perf_counter() - t0 - t_sim
     mcap_path = write_mcap(runs, out / "simulate.mcap", {
-        "dt_s": str(args.dt), "method": args.method, "paper_simulation": repr(PAPER_SIMULATION),
-        "paper_experiment": repr(PAPER_EXPERIMENT), "pendulum": repr(EXPERIMENT_PENDULUM)})
+        "dt_s": str(args.dt), "method": args.method, "groups": ",".join(groups),
+        "paper_simulation": repr(PAPER_SIMULATION), "paper_experiment": repr(PAPER_EXPERIMENT),
+        "pendulum": repr(EXPERIMENT_PENDULUM)})
+    t_mcap = time.perf_counter() - t0 - t_sim - t_fig
 
     table = Table(title=f"rcbench simulate ({args.method}, dt = {args.dt * 1e3:g} ms; "
                         f"{len(runs)} runs in {t_sim:.2f} s)")
@@ -121,18 +143,26 @@ def run(args: argparse.Namespace) -> int:
                       f"{s['peak_v_c_mps']:.4f}", f"{s['final_x_r_m']:.4f}", f"{s['final_x_c_m']:.4f}")
     console.print(table)
 
+    if "paper_simulation" in runs:
+        _print_claims(console, runs)
+    for path in [*figures, mcap_path]:
+        console.print(f"wrote {path}")
+    console.print(f"time: simulation {t_sim:.2f} s, figures {t_fig:.2f} s, MCAP {t_mcap:.2f} s")
+    return 0
+
+
+def _print_claims(console, runs: dict[str, SimResult]) -> None:
     paper = runs["paper_simulation"].summary()
     console.print("[bold]Paper section IV-A claims[/bold] (measured | paper):")
     console.print(f"  peak F     {paper['peak_force_N']:.1f} N | ≈ {PAPER_CLAIMS['peak_force_N']:.0f} N")
     console.print(f"  peak v_ac  {paper['peak_v_ac_mps']:.4f} m/s | ≈ {PAPER_CLAIMS['peak_v_ac_mps']:.1f} m/s")
-    scheme, velocity = runs["scheme_tau_c_4"].summary(), runs["velocity_control_tau_c_4"].summary()
-    console.print(f"  tau_c = 4 s: peak F admittance {scheme['peak_force_N']:.1f} N, velocity control "
-                  f"{velocity['peak_force_N']:.1f} N; peak v_c {scheme['peak_v_c_mps']:.3f} vs "
-                  f"{velocity['peak_v_c_mps']:.3f} m/s (paper: velocity control gives the larger F, "
-                  f"the scheme moves the crane faster); with the scheme at tau_c = 0.1 s: peak F "
-                  f"{paper['peak_force_N']:.1f} N")
+    if "scheme_tau_c_4" in runs:
+        scheme, velocity = runs["scheme_tau_c_4"].summary(), runs["velocity_control_tau_c_4"].summary()
+        console.print(f"  tau_c = 4 s: peak F admittance {scheme['peak_force_N']:.1f} N, velocity control "
+                      f"{velocity['peak_force_N']:.1f} N; peak v_c {scheme['peak_v_c_mps']:.3f} vs "
+                      f"{velocity['peak_v_c_mps']:.3f} m/s (paper: velocity control gives the larger F, "
+                      f"the scheme moves the crane faster); with the scheme at tau_c = 0.1 s: peak F "
+                      f"{paper['peak_force_N']:.1f} N")
     console.print(f"  K_e estimate (eq. 1): {estimate_stiffness(100.0, 2.0):.1f} N/m for 100 kg / 2 m (paper 500), "
                   f"{estimate_stiffness(10.0, 0.5):.1f} N/m for 10 kg / 0.5 m (paper 200)")
-    for path in [*figures, mcap_path]:
-        console.print(f"wrote {path}")
-    return 0
+

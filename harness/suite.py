@@ -1,4 +1,4 @@
-"""The acceptance trial suite: parameters, trials and per-trial criteria, loaded from TOML (SPEC 7).
+"""The acceptance trial suite: parameters, trials and per-trial criteria, loaded from TOML (design.md §6, §8).
 
 The shipped suite is ``harness/suites/paper_experiment.toml`` (the paper's section IV-B experiment).
 Every limit is a table ``{ max = ..., source = "..." }`` (or ``min``, or both) so that every verdict can
@@ -11,10 +11,10 @@ Errors are :class:`SuiteError` (a ``ValueError``) naming the key path and the pr
 
 from __future__ import annotations
 
-import ipaddress
 import math
 import tomllib
 from dataclasses import asdict, dataclass, field
+from enum import Enum
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -22,7 +22,6 @@ from typing import Any
 from rcbench.controllers.admittance import AdmittanceParams
 from rcbench.controllers.simulation import SchemeParams
 from rcbench.controllers.trajectory import Trapezoid
-from rcbench.protocols.canbus import parse_channel_spec
 
 SHIPPED_SUITE = "paper_experiment.toml"
 
@@ -31,23 +30,40 @@ class SuiteError(ValueError):
     """A suite or bench file that cannot be used; the message names the key and the problem."""
 
 
-#: Every criterion the analysis computes: name -> (unit, one-line meaning).
-CRITERIA: dict[str, tuple[str, str]] = {
-    "velocity_error_rms_mps": ("m/s", "RMS of measured v_xr - model v_xr over the motion window"),
-    "peak_force_N": ("N", "peak measured contact force F"),
-    "force_error_rms_N": ("N", "RMS of measured F - model F over the whole trial"),
-    "final_gap_m": ("m", "|x_r - x_c| at the end, relative to its value at rest before the motion"),
-    "residual_sway_deg": ("deg", "sway oscillation about its trend over the last sway_window_s"),
-    "watchdog_trips": ("count", "rising edges of the crane's watchdog fault"),
+class CriterionKind(str, Enum):
+    """Whose behaviour a criterion judges: the controllers', or the bench's own conditions (which decide
+    whether an attempt is valid at all, never its pass or fail)."""
+
+    CONTROLLER = "controllers"
+    BENCH = "bench conditions"
+
+
+_C, _B = CriterionKind.CONTROLLER, CriterionKind.BENCH
+#: Every criterion the analysis computes: name -> (unit, one-line meaning, kind).
+CRITERIA: dict[str, tuple[str, str, CriterionKind]] = {
+    "velocity_error_rms_mps": ("m/s", "RMS of measured v_xr - model v_xr over the motion window", _C),
+    "peak_force_N": ("N", "peak measured contact force F", _C),
+    "force_error_rms_N": ("N", "RMS of measured F - model F over the whole trial", _C),
+    "final_gap_m": ("m", "|x_r - x_c| at the end, relative to its value at rest before the motion", _C),
+    "residual_sway_deg": ("deg", "sway oscillation about its trend over the last sway_window_s", _C),
+    "watchdog_trips": ("count", "rising edges of the crane's watchdog fault", _C),
     "contact_losses": ("count", "F < contact_threshold_N for >= contact_min_duration_s while v_xd > "
-                               "contact_speed_fraction of peak and model F > contact_gate_factor x threshold"),
-    "loop_overruns": ("count", "control cycles whose own work (wake -> commands sent) exceeded the period"),
-    "wake_error_p99_ms": ("ms", "p99 of control-loop wake time - scheduled time"),
-    "udp_latency_p99_ms": ("ms", "p99 one-way UDP latency harness send -> iiwa receive"),
-    "can_latency_p99_ms": ("ms", "p99 one-way CAN latency harness send -> crane receive"),
-    "state_jitter_p99_ms": ("ms", "p99 of |state inter-arrival - median inter-arrival|"),
-    "force_to_crane_p99_ms": ("ms", "p99 cycle wake (force read) -> crane receives the CAN command"),
-    "supervisor_stops": ("count", "safety-supervisor stops of the trial"),
+                                "contact_speed_fraction of peak and model F > contact_gate_factor x threshold", _C),
+    "loop_overruns": ("count", "control cycles whose work (wake -> commands sent, wall time) exceeded the period, "
+                               "plus every deadline of the original grid that was skipped", _C),
+    "supervisor_stops": ("count", "safety-supervisor stops of the trial", _C),
+    "wake_error_p99_ms": ("ms", "p99 of wake time - deadline on the original grid, over the wake-ups the loop "
+                                "was asleep for (a skipped deadline is a loop overrun)", _B),
+    "udp_latency_p99_ms": ("ms", "p99 one-way UDP latency harness send -> iiwa receive", _B),
+    "can_latency_p99_ms": ("ms", "p99 one-way CAN latency harness send -> crane receive", _B),
+    "state_jitter_p99_ms": ("ms", "p99 of |state inter-arrival - median inter-arrival|", _B),
+    "force_to_crane_p99_ms": ("ms", "p99 cycle wake (force read) -> crane receives the CAN command", _B),
+    "witness_steal_ms": ("ms", "most steal time the host took from one CPU within any witness window (counted "
+                               "in the kernel's 10 ms ticks)", _B),
+    "witness_runqueue_ms": ("ms", "most run-queue wait of one bench process (all its threads) within any "
+                                  "witness window", _B),
+    "witness_canary_ms": ("ms", "most time every CPU's top-priority canary was late at once, within any "
+                                "witness window", _B),
 }
 
 
@@ -70,15 +86,10 @@ class Limit:
             return "in"
         return "<=" if self.max is not None else ">="
 
-    def describe(self) -> str:
-        if self.min is not None and self.max is not None:
-            return f"[{self.min:g}, {self.max:g}]"
-        return f"{self.comparator} {self.max if self.max is not None else self.min:g}"
-
 
 @dataclass(frozen=True)
 class SupervisorLimits:
-    """What the harness's safety supervisor enforces before anything is sent (SPEC 9)."""
+    """What the harness's safety supervisor enforces before anything is sent (design.md §5)."""
 
     max_force_N: float
     max_robot_speed_mps: float
@@ -105,6 +116,8 @@ class AnalysisSettings:
     contact_min_duration_s: float = 0.1   # a loss is F below the threshold for at least this long
     sway_window_s: float = 2.0
     latency_match_window_s: float = 0.1   # a receive stamp further than this from its send is no match
+    min_samples: int = 100                # a p99 over fewer samples is "n/a: too few samples", never judged
+    witness_window_s: float = 0.1         # the bench witness's criteria: the worst window of this length
 
 
 @dataclass(frozen=True)
@@ -204,10 +217,12 @@ def _number(data: dict, key: str, path: str, *, default: Any = ..., positive: bo
     return float(value)
 
 
-def _int(data: dict, key: str, path: str, *, minimum: int = 1) -> int:
+def _int(data: dict, key: str, path: str, *, minimum: int = 1, default: Any = ...) -> int:
     full = f"{path}.{key}" if path else key
     if key not in data:
-        raise SuiteError(f"{full}: missing")
+        if default is ...:
+            raise SuiteError(f"{full}: missing")
+        return default
     value = data[key]
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise SuiteError(f"{full}: expected an integer >= {minimum}, got {value!r}")
@@ -303,7 +318,8 @@ def parse_suite(text: str, origin: str = "<suite>") -> Suite:
         raise SuiteError(f"supervisor.x_min_m: must be < x_max_m ({supervisor.x_min_m:g} >= {supervisor.x_max_m:g})")
     an_t = _table(data.get("analysis", {}), "analysis")
     _no_unknown(an_t, {"contact_threshold_N", "contact_speed_fraction", "contact_gate_factor",
-                       "contact_min_duration_s", "sway_window_s", "latency_match_window_s"}, "analysis")
+                       "contact_min_duration_s", "sway_window_s", "latency_match_window_s",
+                       "min_samples", "witness_window_s"}, "analysis")
     d = AnalysisSettings()
     analysis = AnalysisSettings(
         _number(an_t, "contact_threshold_N", "analysis", default=d.contact_threshold_N, positive=True),
@@ -312,6 +328,8 @@ def parse_suite(text: str, origin: str = "<suite>") -> Suite:
         _number(an_t, "contact_min_duration_s", "analysis", default=d.contact_min_duration_s, positive=True),
         _number(an_t, "sway_window_s", "analysis", default=d.sway_window_s, positive=True),
         _number(an_t, "latency_match_window_s", "analysis", default=d.latency_match_window_s, positive=True),
+        _int(an_t, "min_samples", "analysis", default=d.min_samples),
+        _number(an_t, "witness_window_s", "analysis", default=d.witness_window_s, positive=True),
     )
     defaults = _criteria(data.get("criteria", {}), "criteria")
     trials_raw = data.get("trial")
@@ -361,52 +379,8 @@ def load_suite(path: str | Path | None = None) -> Suite:
 
 # --- real-hardware bench file ------------------------------------------------------------------------
 
-@dataclass(frozen=True)
-class BenchConfig:
-    """Where the real devices are (``harness/benches/example_real.toml``)."""
+def load_bench(path: str | Path):
+    """The bench file (``harness/benches/example_real.toml``): :func:`rcbench.harness.hardware.load_bench`."""
+    from rcbench.harness.hardware import load_bench as load_hardware_bench
 
-    robot_ip: str
-    robot_port: int
-    pc_ip: str
-    pc_port: int
-    crane_channel: str               # python-can channel spec, e.g. "socketcan:can0"
-    rated_speed_mps: dict[str, float]  # per crane axis: bridge, trolley, hoist
-
-
-def load_bench(path: str | Path) -> BenchConfig:
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"bench file {'is not a file' if p.exists() else 'not found'}: {p}")
-    data = _loads(_read_text(p), str(p))
-    _no_unknown(data, {"robot", "pc", "crane"}, "")
-    robot = _table(data.get("robot", {}), "robot")
-    pc = _table(data.get("pc", {}), "pc")
-    crane = _table(data.get("crane", {}), "crane")
-    _no_unknown(robot, {"ip", "port"}, "robot")
-    _no_unknown(pc, {"ip", "port"}, "pc")
-    _no_unknown(crane, {"channel", "rated_speed_mps"}, "crane")
-
-    def ip(t: dict, path: str) -> str:
-        value = _string(t, "ip", path)
-        try:
-            ipaddress.ip_address(value)
-        except ValueError:
-            raise SuiteError(f"{path}.ip: expected an IP address, got {value!r}") from None
-        return value
-
-    def port(t: dict, path: str) -> int:
-        value = _int(t, "port", path, minimum=1)
-        if value > 65535:
-            raise SuiteError(f"{path}.port: expected 1..65535, got {value}")
-        return value
-
-    speeds_t = _table(crane.get("rated_speed_mps", {}), "crane.rated_speed_mps")
-    _no_unknown(speeds_t, {"bridge", "trolley", "hoist"}, "crane.rated_speed_mps")
-    speeds = {k: _number(speeds_t, k, "crane.rated_speed_mps", positive=True) for k in ("bridge", "trolley", "hoist")}
-    robot_ip, robot_port, pc_ip, pc_port = ip(robot, "robot"), port(robot, "robot"), ip(pc, "pc"), port(pc, "pc")
-    channel = _string(crane, "channel", "crane")
-    try:
-        parse_channel_spec(channel)
-    except ValueError as exc:
-        raise SuiteError(f"crane.channel: {exc}") from None
-    return BenchConfig(robot_ip, robot_port, pc_ip, pc_port, channel, speeds)
+    return load_hardware_bench(path)

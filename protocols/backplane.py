@@ -1,4 +1,4 @@
-"""The emulator backplane (SPEC 4.3): Zenoh session configuration, key layout, sample layouts.
+"""The emulator backplane (design.md §2.4): Zenoh session configuration, key layout, sample layouts.
 
 Every process of a bench (the three emulators, the harness, the recorder, tools) opens its Zenoh
 session through :func:`open_session`, so the rules of the workplace hold in one place:
@@ -112,7 +112,7 @@ def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Keys:
-    """Key expressions of one bench (SPEC 4.3)."""
+    """Key expressions of one bench (design.md §2.4)."""
 
     bench: str = DEFAULT_BENCH
 
@@ -170,6 +170,28 @@ class Keys:
     def everything(self) -> str:
         return f"{self.root}/**"
 
+    # the emulated world's internal links (device <-> world set-points and measurements).  They live
+    # outside ``rcbench/<bench>/**`` on purpose: the recorder subscribes to that, and these streams are
+    # the world's plumbing, not telemetry (the world's truth and the devices' wires are recorded).
+    @property
+    def link_root(self) -> str:
+        return f"rcbench-link/{self.bench}"
+
+    @property
+    def arm_setpoint(self) -> str:         # iiwa -> world: the servo destination (ARM_SETPOINT)
+        return f"{self.link_root}/arm/setpoint"
+
+    @property
+    def world_measurement(self) -> str:    # world -> iiwa and crane: WORLD_MEASUREMENT (one put for both)
+        return f"{self.link_root}/measurement"
+
+    @property
+    def drive_setpoint(self) -> str:       # crane -> world: the speed each drive is asked for
+        return f"{self.link_root}/drive/setpoint"
+
+    def device_config(self, device: str) -> str:   # device -> world: its physical parameters (JSON)
+        return f"{self.link_root}/{device}/config"
+
 
 # --- binary sample layouts -------------------------------------------------------------------------
 
@@ -180,7 +202,7 @@ _ROS1_TYPES = {"q": "int64", "Q": "uint64", "d": "float64", "I": "uint32", "H": 
 class SampleLayout:
     """A fixed-layout little-endian sample: ``struct`` for one at a time, numpy dtype for bulk.
 
-    ``finite``: :meth:`unpack` rejects a NaN or infinite float field (SPEC 9: a decoder checks
+    ``finite``: :meth:`unpack` rejects a NaN or infinite float field (design.md §5: a decoder checks
     finiteness), which is right for every physics sample on the backplane.  A layout that uses NaN
     on purpose for "not known yet" (the harness's own recording layouts) sets ``finite=False``.
     """
@@ -219,6 +241,14 @@ class SampleLayout:
                     raise ValueError(f"{self.name}: field {name} is not finite ({values[i]!r})")
         return values
 
+    def unpack_many(self, data: bytes | bytearray | memoryview) -> list[tuple]:
+        """The samples of a batch (``k`` packed samples back to back, see :class:`SampleBatch`); a single
+        sample is a batch of one.  ``ValueError`` if the length is not a multiple of the size."""
+        size = self._struct.size
+        if not data or len(data) % size:
+            raise ValueError(f"{self.name}: a batch is a multiple of {size} bytes, got {len(data)}")
+        return [self.unpack(data[i:i + size]) for i in range(0, len(data), size)]
+
     def ros1msg_schema(self) -> str:
         """The ROS 1 message definition of this layout: a ROS 1 message of fixed-size fields serialises
         to exactly this packed little-endian struct, so MCAP readers (Foxglove) decode it as is."""
@@ -241,6 +271,49 @@ PLANT_TRUTH = SampleLayout(
     (("t_ns", "q"), ("payload_x_m", "d"), ("payload_z_m", "d"), ("sway_rad", "d"),
      ("sway_rate_radps", "d"), ("trolley_x_m", "d"), ("ee_x_m", "d"), ("contact", "B")),
 )
+#: iiwa -> world: the servo's destination, as received (t_ns: the datagram's arrival at the robot's
+#: socket; the world applies it after the servo's dead time); ``hold`` 1: stop where you are (the
+#: application ended), the pose fields are then ignored.  Angles: KUKA A, B, C (rad).
+ARM_SETPOINT = SampleLayout(
+    "arm_setpoint",
+    (("t_ns", "q"), ("x_m", "d"), ("y_m", "d"), ("z_m", "d"), ("a_rad", "d"), ("b_rad", "d"), ("c_rad", "d"),
+     ("hold", "B")),
+)
+#: world -> iiwa: the flange at the world's time t_ns: position, velocity (m, m/s, world frame),
+#: orientation (rotation matrix, row-major), the servo's current destination and the true contact
+#: force (scheme sign: what the robot applies to the payload, +x pushing +x).
+ARM_MEASUREMENT = SampleLayout(
+    "arm_measurement",
+    (("t_ns", "q"), ("x_m", "d"), ("y_m", "d"), ("z_m", "d"), ("vx_mps", "d"), ("vy_mps", "d"), ("vz_mps", "d"),
+     *((f"r{i}{j}", "d") for i in range(3) for j in range(3)),
+     ("target_x_m", "d"), ("target_y_m", "d"), ("target_z_m", "d"),
+     ("fx_N", "d"), ("fy_N", "d"), ("fz_N", "d")),
+)
+#: crane -> world: the speed each drive is asked for (bridge, trolley, hoist; 0 unless remote active),
+#: t_ns: when the PLC decided it (the world applies it after the drive's dead time).
+DRIVE_SETPOINT = SampleLayout(
+    "drive_setpoint", (("t_ns", "q"), ("bridge_mps", "d"), ("trolley_mps", "d"), ("hoist_mps", "d")))
+#: world -> crane: per drive (bridge, trolley, hoist) the speed asked, the ramp set-point, the speed
+#: and the position at the world's time t_ns; ``instance``: the PLC instance whose configuration the
+#: drives run (0 = none yet; the PLC stays in boot until its own comes back: its drives are online).
+DRIVE_MEASUREMENT = SampleLayout(
+    "drive_measurement",
+    (("t_ns", "q"), *((f"{axis}_{name}", "d") for axis in ("bridge", "trolley", "hoist")
+                      for name in ("cmd_mps", "setpoint_mps", "v_mps", "x_m")), ("instance", "q")),
+)
+
+#: world -> devices: the arm's and the drives' measurements at the world's time t_ns, in one sample (one
+#: put serves both devices).  ``ARM_MEASUREMENT`` is its first part, ``DRIVE_MEASUREMENT`` (with the same
+#: t_ns) the rest: :func:`split_world_measurement`.
+WORLD_MEASUREMENT = SampleLayout("world_measurement", ARM_MEASUREMENT.fields + DRIVE_MEASUREMENT.fields[1:])
+
+
+def split_world_measurement(values: tuple) -> tuple[tuple, tuple]:
+    """(arm measurement, drive measurement) values of one unpacked WORLD_MEASUREMENT."""
+    n = len(ARM_MEASUREMENT.fields)
+    return values[:n], (values[0], *values[n:])
+
+
 #: One datagram/frame seen on an emulator's wire.  ``ident``: CAN id, or UDP port; ``digest``: first
 #: 8 bytes of BLAKE2b of the payload (lets the harness match its own send log); ``verdict`` 0 = valid,
 #: else an emulator-specific rejection code.
@@ -248,6 +321,52 @@ WIRE_EVENT = SampleLayout(
     "wire_event",
     (("t_ns", "q"), ("ident", "I"), ("length", "H"), ("digest", "Q"), ("verdict", "B")),
 )
+
+
+class SampleBatch:
+    """Telemetry samples of one layout published together: one Zenoh put per ``period_s`` instead of
+    one per sample (a put costs ~0.1 ms of CPU on this bench, the sample a few µs).  The payload is
+    the packed samples back to back (:meth:`SampleLayout.unpack_many`); each keeps its own ``t_ns``,
+    and the recorder stores them as the separate messages they were.  The owner's loop calls
+    :meth:`flush_due` on every wake and wakes for :meth:`next_due_ns`."""
+
+    #: a batch never holds more than this many bytes (Zenoh fragments above ~64 kB)
+    MAX_BYTES = 32_000
+
+    def __init__(self, publisher, period_s: float) -> None:
+        self.publisher = publisher
+        self.period_ns = int(period_s * 1e9)
+        self._parts: list[bytes] = []
+        self._bytes = 0
+        self._due_ns: int | None = None
+        self.puts = 0
+
+    def add(self, now_ns: int, sample: bytes) -> None:
+        self._parts.append(sample)
+        self._bytes += len(sample)
+        if self._due_ns is None:
+            self._due_ns = now_ns + self.period_ns
+        if self._bytes >= self.MAX_BYTES:
+            self.flush()
+
+    def next_due_ns(self) -> int | None:
+        return self._due_ns
+
+    def flush_due(self, now_ns: int) -> None:
+        if self._due_ns is not None and now_ns >= self._due_ns:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._parts and self.publisher is not None:
+            self.publisher.put(b"".join(self._parts))
+            self.puts += 1
+        self._parts.clear()
+        self._bytes = 0
+        self._due_ns = None
+
+
+#: how long telemetry (wire events, truth, the world's recorded streams) is batched before it is sent
+TELEMETRY_BATCH_S = 0.05
 
 
 def payload_digest(payload: bytes) -> int:

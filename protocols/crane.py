@@ -1,4 +1,4 @@
-"""Crane PLC velocity interface over CAN (SPEC 4.2): codec for the frames of ``crane.dbc``.
+"""Crane PLC velocity interface over CAN (design.md §2.3): codec for the frames of ``crane.dbc``.
 
 The DBC file beside this module is the single source of truth for identifiers, bit layout, scaling
 and cycle times; this module loads it with cantools and adds what a DBC cannot express, in one place:

@@ -1,4 +1,4 @@
-"""KUKA LBR iiwa wire protocol: the Simulink-iiwa "Cartesian motion with feedback" interface (SPEC 4.1).
+"""KUKA LBR iiwa wire protocol: the Simulink-iiwa "Cartesian motion with feedback" interface (design.md §2.2).
 
 The robot side is a Sunrise Java application (DirectServo/SmartServo, not FRI).  This module is the
 single place for its constants and its codec; the emulator and the harness client both use it.
@@ -114,7 +114,7 @@ class CartesianPose:
         return all(math.isfinite(v) for v in self.as_tuple())
 
 
-#: where the robot application homes before streaming (SPEC 4.1): flange pointing down
+#: where the robot application homes before streaming (design.md §2.2): flange pointing down
 HOME_POSE = CartesianPose(575.87, 0.05, 397.56, math.pi, 0.0, math.pi)
 
 

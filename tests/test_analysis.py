@@ -6,10 +6,9 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from rcbench.harness.analysis import RecordingError, analyze, load_recording, match_latency_ns
+from rcbench.harness.analysis import AttemptStatus, RecordingError, analyze, load_recording, match_latency_ns
 from rcbench.harness.analyze_cmd import add_arguments, run
 from rcbench.harness.recorder import Recorder
-from rcbench.harness.report import write_report
 from rcbench.harness.suite import load_suite
 from rcbench.harness.synthetic_recording import SyntheticOptions, model_peak, suite_attachments, write_synthetic_run
 
@@ -70,6 +69,10 @@ def test_injected_faults_are_measured_and_named(faulty, suite):
     assert b.stop_reason == "force limit 120 N exceeded" and not b.passed
     assert _crit(res, "B", "supervisor_stops").measured == 1
     assert "measured 10 ms, limit <= 2 ms" in udp.verdict_text()
+    # the UDP latency is a bench condition: every attempt is invalid, its failed criteria still reported
+    assert [t.status for t in res.trials] == [AttemptStatus.INVALID] * 3
+    assert any("udp_latency_p99_ms" in r for r in res.trials[0].invalid_reasons)
+    assert res.exit_code() == 3
 
 
 def test_latency_matching_handles_repeats_and_loss():
@@ -118,19 +121,6 @@ def test_not_mcap_is_a_clear_error(tmp_path):
         load_recording(p)
 
 
-def test_report_files(nominal, faulty, tmp_path):
-    rec = load_recording(faulty)
-    files = write_report(analyze(rec), rec, tmp_path / "rep")
-    md = files["report"].read_text()
-    assert "udp_latency_p99_ms" in md and "force limit 120 N exceeded" in md
-    assert all((tmp_path / "rep" / f"trial_{n}.png").stat().st_size > 10_000 for n in "ABC")
-    root = ET.parse(files["junit"]).getroot()
-    cases = {c.get("name"): c for c in root.iter("testcase")}
-    assert set(cases) == {"A", "B", "C"}
-    fail = cases["A"].find("failure")
-    assert fail is not None and "measured 10 ms, limit <= 2 ms" in fail.text
-
-
 def _cli(argv):
     import argparse
 
@@ -143,10 +133,10 @@ def test_cli_exit_codes_json_and_compare(nominal, faulty, tmp_path, capsys):
     assert _cli([str(nominal), "--out", str(tmp_path / "a")]) == 0
     assert (tmp_path / "a" / "junit.xml").exists()
     capsys.readouterr()
-    assert _cli([str(faulty), "--json", "--no-report"]) == 1
+    assert _cli([str(faulty), "--json", "--no-report"]) == 3       # every attempt invalid (UDP latency)
     body = json.loads(capsys.readouterr().out)
     assert body["passed"] is False and body["trials"][0]["criteria"]
-    assert _cli([str(nominal), str(faulty), "--no-report"]) == 1
+    assert _cli([str(nominal), str(faulty), "--no-report"]) == 3
     assert "udp_latency_p99_ms" in capsys.readouterr().out
     bad = tmp_path / "bad.mcap"
     bad.write_text("hello")
@@ -161,3 +151,12 @@ def test_missing_suite_attachment_is_an_error(tmp_path, suite):
     with pytest.raises(RecordingError, match="no suite.toml attachment"):
         analyze(load_recording(path))
     assert analyze(load_recording(path), suite).trials      # an explicit suite works
+
+
+def test_latency_matching_leaves_repeats_within_the_window_unmatched():
+    # a held pose: digest 9 sent every 4 ms, the first lost; its "latency" would be the second's arrival
+    ms = 1_000_000
+    tx_t = np.array([0, 4 * ms, 8 * ms, 20 * ms]); tx_d = np.array([9, 9, 9, 5], np.uint64)
+    rx_t = np.array([4 * ms + 50_000, 8 * ms + 60_000, 20 * ms + 70_000]); rx_d = np.array([9, 9, 5], np.uint64)
+    lat = match_latency_ns(tx_t, tx_d, rx_t, rx_d, window_ns=100 * ms)
+    assert lat.tolist() == [-1, -1, -1, 70_000]       # the repeats are ambiguous; the distinct one is matched

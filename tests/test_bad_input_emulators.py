@@ -40,6 +40,7 @@ from can.interfaces.udp_multicast.utils import pack_message
 
 from rcbench.controllers import kinematics as kin
 from rcbench.emulators.launcher import EmulatorSet
+from samples import split_samples, world_command
 from rcbench.harness.crane_client import CraneClient
 from rcbench.harness.iiwa_client import IiwaClient
 from rcbench.protocols import crane as crane_proto
@@ -70,8 +71,9 @@ class Backplane:
 
     def _collector(self, name: str):
         def collect(sample) -> None:
+            samples = split_samples(self.config.bench, str(sample.key_expr), bytes(sample.payload.to_bytes()))
             with self._lock:
-                self._samples[name].append(bytes(sample.payload.to_bytes()))
+                self._samples[name].extend(samples)
         return collect
 
     def taken(self, name: str) -> list[bytes]:
@@ -232,6 +234,7 @@ def iiwa_flood() -> list[tuple[CommandVerdict, bytes]]:
 @pytest.mark.slow
 def test_iiwa_flood_from_the_pc_and_a_spoofed_source_is_counted_and_never_moves(spawn, closing):
     bench, base, udp = "fuzz-iiwa-flood", 17900, 37000
+    spawn(*world_command(bench, base))
     proc = spawn(*iiwa_args(bench, base, udp))
     pc = udp_socket(("127.0.0.1", udp + 1))
     spoofer = udp_socket(("127.0.0.2", udp + 2))          # another host's address on the loopback net
@@ -259,9 +262,9 @@ def test_iiwa_flood_from_the_pc_and_a_spoofed_source_is_counted_and_never_moves(
     assert status["connected"] is False and status["client"] is None
     rx = [WIRE_EVENT.unpack(s) for s in bp.taken("rx")]
     assert sorted(e[4] for e in rx) == sorted(int(v) for v, _ in flood)
-    # no motion: every 1 kHz flange sample and every state datagram sent meanwhile is the home pose
+    # no motion: every flange sample of the world (100 Hz) and every state datagram sent meanwhile is home
     ee = np.array([EE_POSITION.unpack(s)[1:] for s in bp.taken("ee")])
-    assert len(ee) > 100 and np.abs(ee - HOME_P).max() < 1e-9
+    assert len(ee) > 10 and np.abs(ee - HOME_P).max() < 1e-9
     assert len(states_during_flood) > 30
     assert all(abs(flange_x_mm(s) - HOME_POSE.x_mm) < 1e-6 for s in states_during_flood)
     truth = [iiwa_proto.IIWA_TRUTH.unpack(s) for s in bp.taken("truth")]
@@ -270,7 +273,7 @@ def test_iiwa_flood_from_the_pc_and_a_spoofed_source_is_counted_and_never_moves(
     assert rejected_events and {e["source"].split(":")[0] for e in rejected_events} == {"127.0.0.1", "127.0.0.2"}
     assert drain(spoofer) == []                           # state goes to the configured PC only
 
-    # The wire has no authentication (SPEC 4.1): a VALID command is valid from any source.  The robot
+    # The wire has no authentication (design.md §2.2): a VALID command is valid from any source.  The robot
     # follows it, but still streams state to the configured PC address, not to the sender.
     for _ in range(20):
         spoofer.sendto(command_at(2.0), ("127.0.0.1", udp))
@@ -289,6 +292,7 @@ def test_iiwa_replayed_command_is_refused_only_when_it_would_jump(spawn, closing
     """No sequence number on the wire: a replay is a new command.  The step limit (25 mm from the
     current pose) is what refuses a stale pose replayed after the robot has moved on."""
     bench, base, udp = "fuzz-iiwa-replay", 17910, 37010
+    spawn(*world_command(bench, base))
     proc = spawn(*iiwa_args(bench, base, udp))
     pc = udp_socket(("127.0.0.1", udp + 1))
     attacker = udp_socket(("127.0.0.1", udp + 2))
@@ -323,7 +327,7 @@ def test_iiwa_replayed_command_is_refused_only_when_it_would_jump(spawn, closing
     after = bp.fresh_status()["rx_verdicts"]
     assert after["step_too_large"] == 10 and after["valid"] == before["valid"]
     ee = np.array([EE_POSITION.unpack(s)[1] for s in bp.taken("ee")])
-    assert len(ee) > 50 and ee.max() - ee.min() < 1e-6
+    assert len(ee) > 5 and ee.max() - ee.min() < 1e-6
     assert ee.mean() == pytest.approx(HOME_P[0] + 0.040, abs=1e-5)
 
     # the pose recorded at +30 mm, 10 mm away: indistinguishable from a new command, so it is taken
@@ -357,6 +361,7 @@ TRUTH_STATE, TRUTH_TROLLEY_CMD, TRUTH_TROLLEY_V = 1, 4, 7     # CRANE_TRUTH indi
 @pytest.mark.slow
 def test_crane_bus_garbage_and_replayed_counters_are_counted_and_never_move(spawn, closing):
     bench, base, port = "fuzz-crane", 17920, 43700
+    spawn(*world_command(bench, base))
     proc = spawn("rcbench.emulators.crane", "--channel", f"udp_multicast:{GROUP}:{port}", "--bench", bench,
                  "--base-port", str(base))
     bus = can.Bus(interface="udp_multicast", channel=GROUP, port=port, hop_limit=0, fd=False)
@@ -481,7 +486,7 @@ def test_garbage_json_on_every_fault_key_and_the_plant_control_key(tmp_path, clo
         assert plant["aligns"] == plant_before["aligns"] and plant["divergences"] == 0
         # nothing moved: the flange and the trolley sat still the whole time
         ee = np.array([EE_POSITION.unpack(s)[1:] for s in bp.taken("ee")])
-        assert len(ee) > 200 and np.abs(ee - HOME_P).max() < 1e-9
+        assert len(ee) > 20 and np.abs(ee - HOME_P).max() < 1e-9
         trolley = {TROLLEY_POSITION.unpack(s)[1:] for s in bp.taken("position")}
         assert len(trolley) == 1
         # and the keys still work: a valid update is applied and confirmed

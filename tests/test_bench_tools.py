@@ -66,14 +66,17 @@ def test_suite_copy_at_1ms_keeps_the_state_timeout_in_seconds():
 
 @pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0, reason="AF_PACKET needs CAP_NET_RAW")
 def test_loopback_tap_sees_only_its_two_ports_with_a_kernel_stamp_as_they_leave():
-    tap = bench_latency.open_lo_tap(36900, 36901)
+    # four ports of our own (bound, so no concurrent test can send to them): two watched, two not
+    holders = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(4)]
+    for s in holders:
+        s.bind(("127.0.0.1", 0))
+    port_a, port_b, other_1, other_2 = (s.getsockname()[1] for s in holders)
+    tap = bench_latency.open_lo_tap(port_a, port_b)
     tap.settimeout(0.5)
-    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    receiver.bind(("127.0.0.1", 36900))
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         sent = []
-        for port, payload in ((36902, b"other port"), (36900, b"to a"), (36901, b"to b"), (36903, b"other")):
+        for port, payload in ((other_1, b"other port"), (port_a, b"to a"), (port_b, b"to b"), (other_2, b"other")):
             sent.append((port, time.monotonic_ns(), payload))
             sender.sendto(payload, ("127.0.0.1", port))
         got = []
@@ -85,10 +88,10 @@ def test_loopback_tap_sees_only_its_two_ports_with_a_kernel_stamp_as_they_leave(
         except TimeoutError:
             pass
         outgoing = [(port, t, p) for kind, port, t, p in got if kind == bench_latency.PACKET_OUTGOING]
-        assert [(port, p) for port, _, p in outgoing] == [(36900, b"to a"), (36901, b"to b")]
+        assert [(port, p) for port, _, p in outgoing] == [(port_a, b"to a"), (port_b, b"to b")]
         send_ns = {p: t for _port, t, p in sent}
         for _port, t, p in outgoing:
             assert 0 <= t - send_ns[p] < 1_000_000_000      # stamped after the send call began
     finally:
-        for s in (tap, receiver, sender):
+        for s in (tap, sender, *holders):
             s.close()

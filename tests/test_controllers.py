@@ -1,4 +1,4 @@
-"""The control core against analytic responses and the paper's numbers (SPEC 2)."""
+"""The control core against analytic responses and the paper's numbers (sections II–IV)."""
 
 import math
 
@@ -9,7 +9,7 @@ from hypothesis import given, settings, strategies as st
 from rcbench.controllers.admittance import AdmittanceParams, Admittance, CraneAdmittance, RobotAdmittance
 from rcbench.controllers.baseline import VelocityControlBaseline
 from rcbench.controllers.discretization import LinearBlock
-from rcbench.controllers.limits import ForceFilter, ForceLimit, VelocityLimiter
+from rcbench.controllers.limits import ForceFilter, VelocityLimiter
 from rcbench.controllers.trajectory import Trapezoid, TrapezoidGenerator
 
 
@@ -163,8 +163,6 @@ def test_velocity_limiter_counts_nonfinite():
 
 
 def test_force_limit_and_filter():
-    assert ForceLimit(150.0).exceeded(151.0) and ForceLimit(150.0).exceeded(-151.0)
-    assert ForceLimit(150.0).exceeded(math.nan) and not ForceLimit(150.0).exceeded(149.0)
     f = ForceFilter(cutoff_hz=5.0)
     f.step(0.001, 0.0)
     for _ in range(1000):

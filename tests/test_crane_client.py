@@ -18,7 +18,7 @@ import can
 import pytest
 
 from crane_reference import sealed
-from rcbench.harness.crane_client import CraneClient, SentFrame
+from rcbench.harness.crane_client import AxisMapping, CraneClient, SentFrame
 from rcbench.protocols import crane as proto
 from rcbench.protocols.backplane import WIRE_EVENT, BackplaneConfig, open_session, payload_digest
 from rcbench.protocols.crane import CraneState, FaultBits, LimitBits, RatedSpeeds, WireVerdict
@@ -135,17 +135,6 @@ def test_poll_decodes_filters_and_counts(pair):
     assert client.latest_position.trolley_mm == pytest.approx(600.0) and client.latest_position.counter == 8
 
 
-def test_stop_and_disable_sends_zero_then_enable_low(pair):
-    client, peer = pair
-    client.send_command(0.3)
-    sent = client.stop_and_disable(spacing_s=0.0)
-    assert [struct.unpack("<hhh", f.data[:6]) for f in sent] == [(0, 0, 0)] * 6
-    assert [f.data[6] & 1 for f in sent] == [1, 1, 1, 0, 0, 0]
-    assert [f.counter for f in sent] == [1, 2, 3, 4, 5, 6]
-    received = [bytes(peer.recv(timeout=1.0).data) for _ in range(7)]
-    assert received[1:] == [f.data for f in sent]
-
-
 # --- against the emulator process -------------------------------------------------------------------
 
 @pytest.mark.slow
@@ -154,7 +143,8 @@ def test_client_drives_the_emulator_and_measures_latency():
     channel = f"udp_multicast:239.74.163.2:{port}"
     backplane = BackplaneConfig(bench="crane-test-client", base_port=base_port)
     proc = subprocess.Popen([sys.executable, "-m", "rcbench.emulators.crane", "--channel", channel,
-                             "--bench", backplane.bench, "--base-port", str(base_port)],
+                             "--bench", backplane.bench, "--base-port", str(base_port),
+                             "--local-drives"],      # a PLC without a world integrates its drives itself
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     session = open_session(backplane, None)
     rx_events: list[tuple] = []
@@ -162,7 +152,7 @@ def test_client_drives_the_emulator_and_measures_latency():
 
     def on_rx(sample) -> None:
         with lock:
-            rx_events.append(WIRE_EVENT.unpack(bytes(sample.payload.to_bytes())))
+            rx_events.extend(WIRE_EVENT.unpack_many(bytes(sample.payload.to_bytes())))
 
     sub = session.declare_subscriber(backplane.keys.wire_rx("crane"), on_rx)
     client = CraneClient(channel)
@@ -187,7 +177,7 @@ def test_client_drives_the_emulator_and_measures_latency():
         cycle(1.5, 0.1)
         assert client.latest_status.state == CraneState.REMOTE_ACTIVE and client.latest_status.faults == 0
         assert 0.08 < client.latest_trolley_m - x0 < 0.16
-        client.stop_and_disable()
+        cycle(0.03, 0.0)                  # the safe stop: zero speed, then Enable low
         cycle(1.0, 0.0, enable=False)
         assert client.latest_status.state == CraneState.READY
         assert client.counters["rx_crc"] == client.counters["rx_length"] == client.counters["rx_stale"] == 0
@@ -227,3 +217,35 @@ def test_client_drives_the_emulator_and_measures_latency():
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+@pytest.mark.parametrize("mapping, refs", [
+    (AxisMapping("trolley", 1), (0, 5000, 0)),
+    (AxisMapping("trolley", -1), (0, -5000, 0)),
+    (AxisMapping("bridge", -1), (-5000, 0, 0)),
+])
+def test_robot_x_goes_to_the_mapped_axis_with_its_sign(mapping, refs):
+    channel = f"virtual:crane-test-client-{next(_channels)}"
+    with CraneClient(channel, RatedSpeeds(0.5, 0.5, 0.2), robot_x=mapping) as client:
+        peer = can.Bus(interface="virtual", channel=channel.split(":", 1)[1])
+        try:
+            sent = client.send_robot_x(0.25)
+            assert struct.unpack("<hhh", sent.data[:6]) == refs       # bridge, trolley, hoist
+            with pytest.raises(ValueError, match="robot's x must be a finite number"):
+                client.send_robot_x(math.nan)
+            peer_send(peer, 0x122, bt_bytes(10000, 60000))
+            peer_send(peer, 0x123, h_bytes(150000))
+            client.poll()
+            axis_mm = {"bridge": 100.0, "trolley": 600.0}[mapping.axis]
+            assert client.latest_robot_x_m == pytest.approx(mapping.sign * axis_mm / 1000.0)
+        finally:
+            peer.shutdown()
+
+
+@pytest.mark.parametrize("axis, sign, message", [
+    ("x", 1, "must be one of bridge, trolley, hoist"), ("trolley", 0, "must be \\+1 or -1"),
+    ("trolley", True, "must be \\+1 or -1"),
+])
+def test_bad_axis_mapping(axis, sign, message):
+    with pytest.raises(ValueError, match=message):
+        AxisMapping(axis, sign)

@@ -16,7 +16,8 @@ from hypothesis import strategies as st
 
 from crane_reference import ref_crc8, sealed
 from rcbench.protocols import crane as proto
-from rcbench.protocols.canbus import (DEFAULT_CHANNEL_SPEC, ChannelSpec, open_bus, parse_channel_spec)
+from rcbench.protocols.canbus import (DEFAULT_CHANNEL_SPEC, CanInterfaceUnavailable, ChannelSpec, open_bus,
+                                     parse_channel_spec)
 from rcbench.protocols.crane import (CraneCommand, CraneFrameError, CranePosition, CraneState, CraneStatus,
                                      FaultBits, LimitBits)
 
@@ -256,10 +257,18 @@ def test_channel_specs_parse():
     assert parse_channel_spec("socketcan:can0") == ChannelSpec("socketcan", "can0")
     assert parse_channel_spec("socketcan:vcan0") == ChannelSpec("socketcan", "vcan0")
     assert parse_channel_spec("virtual:crane-test") == ChannelSpec("virtual", "crane-test")
+    # any python-can interface, its channel verbatim (numeric ones as int for can.Bus)
+    assert parse_channel_spec("pcan:PCAN_USBBUS1") == ChannelSpec("pcan", "PCAN_USBBUS1")
+    assert parse_channel_spec("kvaser:0").python_can_channel == 0
+    assert parse_channel_spec("slcan:/dev/ttyACM0@115200") == ChannelSpec("slcan", "/dev/ttyACM0@115200")
+    assert parse_channel_spec("vector:0,1").python_can_channel == "0,1"
+    assert parse_channel_spec("socketcan:0").python_can_channel == "0"
+    for interface in ("socketcan", "pcan", "kvaser", "vector", "ixxat", "slcan", "gs_usb", "neovi", "nixnet"):
+        assert parse_channel_spec(f"{interface}:0").interface == interface
 
 
 @pytest.mark.parametrize("spec", [
-    "", "can0", "pcan:PCAN_USBBUS1", "udp_multicast:224.0.0.1:43201", "udp_multicast:127.0.0.9:43201",
+    "", "can0", "pcan", "pcan:", "pcan:PCAN USBBUS1", "nosuchbus:0", "udp_multicast:224.0.0.1:43201", "udp_multicast:127.0.0.9:43201",
     "udp_multicast:239.1.2.3", "udp_multicast:239.1.2.3:http", "udp_multicast:239.1.2.3:80",
     "udp_multicast:239.1.2.3:43201:0", "udp_multicast:ff15::1:43201", "socketcan:", "socketcan:can0 x",
     "virtual:", "virtual:a/b",
@@ -269,6 +278,60 @@ def test_bad_channel_specs_are_clear_value_errors(spec):
         parse_channel_spec(spec)
     with pytest.raises(ValueError):
         open_bus(spec)
+
+
+@pytest.mark.parametrize("spec, bitrate, options, message", [
+    ("pcan:PCAN_USBBUS1", 12, None, "bitrate: expected an integer 10000..1000000"),
+    ("pcan:PCAN_USBBUS1", True, None, "bitrate: expected an integer"),
+    ("udp_multicast", 500000, None, "udp_multicast is not a physical bus and has no bitrate"),
+    ("pcan:PCAN_USBBUS1", None, {"fd": True}, "'fd' cannot be set"),
+    ("udp_multicast", None, {"hop_limit": 1}, "'hop_limit' cannot be set"),
+    ("pcan:PCAN_USBBUS1", None, {"channel": "x"}, "'channel' cannot be set"),
+    ("pcan:PCAN_USBBUS1", None, {"bitrate": 500000}, "give it as crane.bitrate"),
+    ("pcan:PCAN_USBBUS1", None, {"Bad-Key": 1}, "expected a python-can keyword"),
+    ("pcan:PCAN_USBBUS1", None, {"data_bitrate": [1]}, "expected a string, number or boolean"),
+    ("virtual:x", None, {"bitrate_switch": True}, "virtual buses take no options"),
+])
+def test_bad_bus_options_are_value_errors_before_any_driver_is_touched(spec, bitrate, options, message):
+    with pytest.raises(ValueError, match=message):
+        open_bus(spec, bitrate=bitrate, options=options)
+
+
+def test_bus_options_reach_python_can(monkeypatch):
+    seen = {}
+
+    def fake_bus(**kwargs):
+        seen.update(kwargs)
+        return "bus"
+
+    monkeypatch.setattr(can, "Bus", fake_bus)
+    assert open_bus("kvaser:0", bitrate=250000, options={"sjw": 2, "driver_mode": False}) == "bus"
+    assert seen == {"interface": "kvaser", "channel": 0, "bitrate": 250000, "sjw": 2, "driver_mode": False}
+    seen.clear()
+    open_bus("pcan:PCAN_USBBUS1", options={"context": "bench1"})
+    assert seen == {"interface": "pcan", "channel": "PCAN_USBBUS1", "context": "bench1"}
+    seen.clear()
+    open_bus("udp_multicast")
+    assert seen["hop_limit"] == 0 and seen["fd"] is False
+
+
+@pytest.mark.parametrize("spec, driver", [
+    ("pcan:PCAN_USBBUS1", "PCAN-Basic"), ("kvaser:0", "Kvaser CANlib"), ("gs_usb:0", "pyusb"),
+    ("vector:0", "Vector XL"), ("slcan:/dev/rcbench-no-such-tty", "pyserial"),
+])
+def test_absent_driver_is_a_clear_os_error(spec, driver):
+    """None of these drivers is installed here: the error names the interface, the driver it needs and
+    python-can's own message (for kvaser python-can itself fails with a NameError)."""
+    try:
+        bus = open_bus(spec, bitrate=500000)
+    except CanInterfaceUnavailable as exc:
+        message = str(exc)
+    else:                                     # pragma: no cover - a machine with this adapter
+        bus.shutdown()
+        pytest.skip(f"{spec} is present here")
+    assert message.startswith(f"CAN interface {spec} cannot be opened: it needs ") and driver in message
+    assert "(python-can: " in message
+    assert isinstance(CanInterfaceUnavailable(), OSError)
 
 
 def test_udp_multicast_bus_has_hop_limit_zero_and_echoes():

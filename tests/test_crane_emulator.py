@@ -20,7 +20,7 @@ import can
 import pytest
 
 from crane_reference import ref_crc8
-from rcbench.emulators.base import TRUTH_PERIOD_S
+from samples import split_samples, world_command
 
 from rcbench.emulators.crane import AxisConfig, AxisDrive, CraneConfig, CraneEmulator, load_config
 from rcbench.emulators.faults import FaultSettings
@@ -118,6 +118,9 @@ class Recorder:
     def put(self, payload) -> None:
         self.samples.append(bytes(payload))
 
+    def add(self, _now_ns: int, payload) -> None:       # the SampleBatch interface, unbatched
+        self.samples.append(bytes(payload))
+
     def undeclare(self) -> None:
         pass
 
@@ -131,7 +134,8 @@ class Bench:
     def __init__(self, **config_changes) -> None:
         config = replace(CraneConfig(channel="virtual:crane-test-unit"), **config_changes)
         self.bus = FakeBus()
-        self.emu = CraneEmulator(BackplaneConfig(bench="crane-test-unit", base_port=17190), config, bus=self.bus)
+        self.emu = CraneEmulator(BackplaneConfig(bench="crane-test-unit", base_port=17190), config, bus=self.bus,
+                                 local_drives=True)
         self.rx, self.tx, self.truth, self.position = Recorder(), Recorder(), Recorder(), Recorder()
         self.emu._pub_rx, self.emu._pub_tx, self.emu._pub_truth, self.emu._pub_position = \
             self.rx, self.tx, self.truth, self.position
@@ -219,6 +223,48 @@ def test_watchdog_trips_after_three_periods_ramps_and_needs_an_enable_edge():
     assert bench.emu.state == CraneState.REMOTE_ACTIVE and bench.emu.latched == FaultBits.NONE
     assert bench.trolley.v_mps > 0.1
     assert bench.emu.counters["watchdog_trips"] == 1
+
+
+def _stamped_command(bench: Bench, arrival_ns: int, trolley: int = 5000) -> None:
+    """A command that reached the socket at ``arrival_ns`` (bench clock): its bus timestamp is that
+    time in CLOCK_REALTIME seconds, as the kernel stamps it."""
+    realtime_ns = arrival_ns + (time.time_ns() - time.monotonic_ns())
+    bench.bus.inbox.append(can.Message(arbitration_id=proto.COMMAND_ID, timestamp=realtime_ns / 1e9, is_extended_id=False,
+                                       data=command_bytes(trolley=trolley, counter=bench.counter)))
+    bench.counter = (bench.counter + 1) % 16
+
+
+def test_a_plc_paused_40_ms_with_commands_queued_reads_them_before_it_judges_its_watchdog():
+    bench = booted()
+    bench.run(1.0, trolley=5000)
+    assert bench.emu.state == CraneState.REMOTE_ACTIVE
+    # the PLC process stops for 40 ms (> the 30 ms watchdog) while the harness goes on commanding every
+    # 10 ms: the frames wait in the socket with their arrival stamps
+    paused_from = bench.now_ns
+    for k in range(1, 5):
+        _stamped_command(bench, paused_from + k * 10_000_000)
+    bench.now_ns = paused_from + 40_500_000
+    bench.tick()
+    assert bench.emu.latched == FaultBits.NONE and bench.emu.state == CraneState.REMOTE_ACTIVE
+    assert bench.emu.counters["watchdog_trips"] == 0
+    assert bench.emu._last_valid_ns == pytest.approx(paused_from + 40_000_000, abs=1_000)   # the kernel stamp
+
+
+def test_a_flood_beyond_one_ticks_share_does_not_hide_the_command_behind_it():
+    from rcbench.emulators.crane import MAX_RX_PER_TICK
+
+    bench = booted()
+    bench.run(1.0, trolley=5000)
+    bench.tick(20)                                  # 30 ms since the last command: due now
+    for _ in range(2 * MAX_RX_PER_TICK):            # garbage first, then the command that is in time
+        bench.frame(b"\x00" * 8, can_id=0x300)
+    bench.command(5000)
+    bench.tick(2)                                   # 31 ms, but the input is not drained: not judged
+    assert bench.emu.latched == FaultBits.NONE
+    bench.tick(1)                                   # drained, the command read: in time
+    assert bench.emu.latched == FaultBits.NONE and bench.emu.counters["rx_unknown_id"] == 2 * MAX_RX_PER_TICK
+    bench.tick(31)                                  # then silence really trips it
+    assert bench.emu.latched == FaultBits.WATCHDOG
 
 
 def test_bad_frames_are_counted_flagged_and_never_move_the_crane():
@@ -384,6 +430,9 @@ class LiveCrane:
         self.channel = f"udp_multicast:{GROUP}:{self.port}"
         self.backplane = BackplaneConfig(bench=f"crane-test-emu{slot}", base_port=17100 + 10 * slot)
         self.keys = self.backplane.keys
+        self.world = subprocess.Popen(
+            [sys.executable, "-m", *world_command(self.backplane.bench, self.backplane.base_port)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "rcbench.emulators.crane", "--channel", self.channel,
              "--bench", self.backplane.bench, "--base-port", str(self.backplane.base_port), *extra],
@@ -400,8 +449,9 @@ class LiveCrane:
 
     def _collector(self, name: str):
         def collect(sample) -> None:
+            samples = split_samples(self.backplane.bench, str(sample.key_expr), bytes(sample.payload.to_bytes()))
             with self.lock:
-                self.samples[name].append(bytes(sample.payload.to_bytes()))
+                self.samples[name].extend(samples)
         return collect
 
     def taken(self, name: str) -> list[bytes]:
@@ -465,13 +515,14 @@ class LiveCrane:
         return [proto.CRANE_TRUTH.unpack(s) for s in self.taken("truth")]
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        for proc in (self.proc, self.world):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
         for sub in self._subs:
             sub.undeclare()
         self.session.close()
@@ -511,22 +562,29 @@ def test_live_activation_speed_tracking_and_trolley_position(live):
     # speed vs. the analytic ramp (0.5 m/s^2) + lag (tau_c = 0.1 s), over the first second of motion
     errors = [abs(s[TROLLEY_V_IDX] - ramp_lag_response((s[0] - t0) / 1e9, 0.5, 0.25, 0.1))
               for s in active if t0 <= s[0] < t0 + 1_000_000_000]
-    assert len(errors) > 0.5 / TRUTH_PERIOD_S and max(errors) < 0.01     # truth at 250 Hz: > half of 1 s
-    # the trolley position on Zenoh: starts at the configured x and moved about 0.3 m
+    assert len(errors) > 0.5 / proto.POSITION_PERIOD_S and max(errors) < 0.01   # truth at 50 Hz: > half of 1 s
+    # the trolley position on Zenoh (the world's, from the PLC's configuration on): starts at the
+    # configured x and moved about 0.3 m
     positions = [TROLLEY_POSITION.unpack(p) for p in crane.taken("position")]
-    assert positions[0][1:] == (1.0, 0.0, 1.5)
+    positions = [p for p in positions if p[0] >= t0 - 10_000_000]      # from the motion's start
+    assert positions[0][1:] == pytest.approx((1.0, 0.0, 1.5), abs=1e-4)
     assert 0.25 < positions[-1][1] - 1.0 < 0.40
     # the CAN position feedback gives the speed by differencing (0.01 mm resolution)
+    # (commands every 10 ms on absolute deadlines; the last 0.5 s, after the re-acceleration from 0.2 m/s)
     feedback = []
-    end = time.monotonic() + 0.5
-    while time.monotonic() < end:
+    deadline = time.monotonic()
+    end = deadline + 1.0
+    while deadline < end:
         crane.command(5000)
-        while (msg := crane.bus.recv(timeout=0.01)) is not None:
+        while (msg := crane.bus.recv(timeout=0)) is not None:
             if msg.arbitration_id == proto.POSITION_BT_ID:
                 data = bytes(msg.data)
                 assert data[7] == ref_crc8(data[:7])
                 trolley_raw = int.from_bytes(data[3:6], "little", signed=True)
                 feedback.append((msg.timestamp, trolley_raw * 0.01e-3))
+        deadline += 0.01
+        time.sleep(max(0.0, deadline - time.monotonic()))
+    feedback = [f for f in feedback if f[0] >= feedback[-1][0] - 0.5]
     speeds = [(b[1] - a[1]) / (b[0] - a[0]) for a, b in zip(feedback, feedback[1:])]
     assert speeds and abs(sorted(speeds)[len(speeds) // 2] - 0.25) < 0.02
     # every command got a wire_rx event with our payload's digest and verdict VALID
@@ -546,11 +604,16 @@ def test_live_watchdog_trip_timing_ramp_and_reenable(live):
     assert statuses[-1][0] == CraneState.STOPPING and statuses[-1][1] & FaultBits.WATCHDOG
     rx = [WIRE_EVENT.unpack(s) for s in crane.taken("rx")]
     last_rx_ns = next(e[0] for e in reversed(rx) if e[3] == payload_digest(last_payload))
-    truth = crane.truth()
-    trip = next(s for s in truth if s[FAULT_IDX] & FaultBits.WATCHDOG)
-    trip_ms = (trip[0] - last_rx_ns) / 1e6
+    # the PLC's own record of the trip (its judging time; truth samples carry the world's time)
+    time.sleep(0.3)                                       # a status JSON after the trip
+    trips = [json.loads(s)["last_watchdog_trip"] for s in crane.taken("status")]
+    trip_rec = next(t for t in trips if t is not None)
+    assert trip_rec["last_valid_rx_ns"] == last_rx_ns     # judged from our last command's receive stamp
+    trip_ms = (trip_rec["t_ns"] - last_rx_ns) / 1e6
     assert trip_ms > 30.0                                 # never before 3 command periods
     assert trip_ms < 100.0                                # generous: a loaded 2-core VM
+    truth = crane.truth()
+    trip = next(s for s in truth if s[FAULT_IDX] & FaultBits.WATCHDOG)
     # deceleration at the limit: speed falls ~0.5 m/s^2 (the lag delays, does not change, the slope)
     after = [s for s in truth if trip[0] + 150e6 <= s[0] <= trip[0] + 350e6]
     slope = (after[-1][TROLLEY_V_IDX] - after[0][TROLLEY_V_IDX]) / ((after[-1][0] - after[0][0]) / 1e9)
@@ -591,8 +654,8 @@ def test_live_garbage_flood_neither_crashes_nor_moves(live):
     assert statuses and {s[0] for s in statuses} == {CraneState.READY}
     truth = crane.truth()
     assert any(s[FAULT_IDX] & FaultBits.CRC for s in truth) and any(s[FAULT_IDX] & FaultBits.STALE_COUNTER for s in truth)
-    flood = [s for s in truth if s[0] >= t_flood_ns]       # truth is 250 Hz: judge from the flood on
-    assert len(flood) > 100
+    flood = [s for s in truth if s[0] >= t_flood_ns]       # truth is 50 Hz: judge from the flood on
+    assert len(flood) > 20
     assert all(s[TROLLEY_V_IDX] == 0.0 and s[STATE_IDX] == CraneState.READY for s in flood)
     positions = {TROLLEY_POSITION.unpack(p)[1:] for p in crane.taken("position")}
     assert positions == {(0.57587, 0.0, 1.5)}

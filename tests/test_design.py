@@ -1,4 +1,4 @@
-"""The design maths against the paper's three numerical examples (SPEC 2) and their stability verdicts."""
+"""The design maths against the paper's three numerical examples (sections II–IV) and their stability verdicts."""
 
 import json
 import subprocess

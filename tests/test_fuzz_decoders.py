@@ -1,6 +1,6 @@
 """Bad input, in-process (issue 5): every decoder of rcbench fuzzed with arbitrary and mutated input.
 
-The contract (SPEC 9) checked here for each decoder: it returns a valid value -- every float finite,
+The contract (design.md §5) checked here for each decoder: it returns a valid value -- every float finite,
 every field in its range -- or raises its typed error, a ``ValueError`` subclass.  Never anything
 else, and never a value with a non-finite field.
 

@@ -1,4 +1,4 @@
-"""iiwa wire codec (SPEC 4.1): byte-exact vectors, round trips, every malformed input rejected."""
+"""iiwa wire codec (design.md §2.2): byte-exact vectors, round trips, every malformed input rejected."""
 
 import math
 import struct

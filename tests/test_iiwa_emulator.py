@@ -7,6 +7,7 @@ force noise) are printed (run with ``-s``), not asserted tightly.
 
 import json
 import math
+import signal
 import socket
 import struct
 import subprocess
@@ -19,8 +20,9 @@ import pytest
 from rcbench.controllers import kinematics as kin
 from rcbench.emulators import iiwa as emu
 from rcbench.emulators.iiwa import CartesianServo, IiwaConfig
-from rcbench.protocols.backplane import CONTACT_FORCE, WIRE_EVENT, BackplaneConfig, open_session
+from rcbench.protocols.backplane import WIRE_EVENT, WORLD_MEASUREMENT, BackplaneConfig, open_session
 from rcbench.protocols.iiwa import HOME_POSE
+from samples import world_command
 
 DOWN = kin.euler_zyx_to_matrix(math.pi, 0.0, math.pi)
 HOME_P = np.array(HOME_POSE.position_m)
@@ -32,8 +34,11 @@ def test_packaged_toml_is_the_dataclass_defaults():
     assert IiwaConfig.from_toml() == IiwaConfig()
     assert IiwaConfig().resolved_state_period_s == 0.036
     assert IiwaConfig(profile="fast").resolved_state_period_s == 0.004
-    assert IiwaConfig().resolved_servo_tau_s == pytest.approx(0.020)
-    assert IiwaConfig(servo="smartservo").resolved_servo_tau_s == pytest.approx(0.0025)
+    # dead time + lag: the mean delay of a linear move over the minimum execution time (half of it)
+    direct, smart = IiwaConfig(), IiwaConfig(servo="smartservo")
+    assert direct.resolved_servo_dead_time_s + direct.resolved_servo_tau_s == pytest.approx(0.020)
+    assert smart.resolved_servo_dead_time_s + smart.resolved_servo_tau_s == pytest.approx(0.0025)
+    assert direct.resolved_servo_dead_time_s == 0.005
     assert IiwaConfig().no_command_timeout_s == 10.0
 
 
@@ -115,6 +120,13 @@ def test_wrench_estimate_inverts_the_joint_torques_with_the_sign_rule():
     assert torques == pytest.approx(kin.jacobian(q)[0] * -20.0)
 
 
+def test_one_pass_jacobian_and_gravity_are_the_separate_ones():
+    for q in (np.zeros(7), np.array([0.3, -0.5, 0.2, 1.1, -0.4, 0.9, 0.1]), np.array([-1.0, 1.2, -0.7, -1.5, 2.0, -1.0, 2.5])):
+        jac, gravity = emu.jacobian_and_gravity(q)
+        assert jac == pytest.approx(kin.jacobian(q), abs=1e-12)
+        assert gravity == pytest.approx(emu.gravity_torques_Nm(q), abs=1e-9)
+
+
 def test_gravity_torques_of_the_horizontal_arm():
     q = np.array([0, math.pi / 2, 0, 0, 0, 0, 0])
     tau = emu.gravity_torques_Nm(q)
@@ -128,6 +140,21 @@ def test_gravity_torques_of_the_horizontal_arm():
 
 # --- end to end -------------------------------------------------------------------------------------
 
+def wait_world_alive(bench: str, base_port: int, timeout_s: float = 15.0) -> None:
+    """Until the world process's liveliness token is declared (its set-point subscriber is up)."""
+    config = BackplaneConfig(bench, base_port)
+    session = open_session(config, None)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if any(reply.ok is not None for reply in session.liveliness().get(config.keys.alive("plant"), timeout=0.5)):
+                return
+            time.sleep(0.05)
+        raise AssertionError("the world process did not come up")
+    finally:
+        session.close()
+
+
 class Running:
     def __init__(self, tag, udp_base, zenoh_base, *extra):
         self.bench = f"iiwa-test-{tag}"
@@ -137,10 +164,25 @@ class Running:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(self.pc)
         self.sock.settimeout(3.0)
+        self.world = subprocess.Popen([sys.executable, "-m", *world_command(self.bench, zenoh_base)],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "rcbench.emulators.iiwa", "--bench", self.bench, "--base-port", str(zenoh_base),
              "--command-port", str(udp_base), "--state-port", str(udp_base + 1), *extra],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        wait_world_alive(self.bench, zenoh_base)
+        self.flush()
+
+    def flush(self):
+        """Forget the states that queued up while this test was not reading."""
+        self.sock.setblocking(False)
+        try:
+            while True:
+                self.sock.recvfrom(4096)
+        except BlockingIOError:
+            pass
+        finally:
+            self.sock.settimeout(3.0)
 
     def recv_state(self):
         data, source = self.sock.recvfrom(4096)
@@ -163,13 +205,14 @@ class Running:
         self.sock.sendto(payload, self.robot)
 
     def close(self):
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        for proc in (self.proc, self.world):
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(5)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
         self.sock.close()
 
 
@@ -234,7 +277,8 @@ def test_home_state_step_response_and_stock_period(start_emulator):
     xs = np.array([x for _, x in trace])
     assert trace[0][0] < 0.045 and xs[0] < 4.5          # the first state after the command: not there yet
     assert xs[-1] == pytest.approx(5.0, abs=0.05)       # settles on the command
-    assert np.all(np.diff(xs) > -1e-6) and xs.max() < 5.0 + 1e-6   # monotonic, no overshoot
+    # monotonic, no overshoot (to a micrometre, as the servo's own test)
+    assert np.all(np.diff(xs) > -1e-3) and xs.max() < 5.0 + 1e-3
     # apparent first-order time constant from each sample on the way (includes wire and tick delays)
     taus = [-t / math.log(1 - x / 5.0) for t, x in trace if 0.05 < x < 4.95]
     print(f"5 mm step (DirectServo, stock state): apparent tau {np.median(taus) * 1000:.1f} ms "
@@ -262,14 +306,17 @@ def test_fast_profile_period_and_force_sign(start_emulator):
     assert t63 is not None
     print(f"3 mm step (SmartServo, fast state): 63 % reached after {t63 * 1000:.1f} ms")
 
-    # the plant says the robot pushes the payload along +x with 25 N
+    # a measurement says the robot pushes the payload along +x with 25 N (the world stopped meanwhile)
     session = open_session(BackplaneConfig(r.bench, 17010), None)
+    r.world.send_signal(signal.SIGSTOP)             # only this test's measurements from here on
     try:
-        pub = session.declare_publisher(session_keys(r.bench).contact_force)
+        pub = session.declare_publisher(session_keys(r.bench).world_measurement)
+        x = HOME_P + [0.003, 0, 0]
+        measurement = WORLD_MEASUREMENT.pack(0, *x, 0.0, 0.0, 0.0, *DOWN.ravel(), *x, 25.0, 0.0, 0.0, *[0.0] * 12, 0)
         fx = []
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline and len(fx) < 300:
-            pub.put(CONTACT_FORCE.pack(time.monotonic_ns(), 25.0, 0.0, 0.0))
+            pub.put(measurement)
             r.send(command(target))     # keep the watchdog fed
             t, data, _ = r.recv_state()
             values = struct.unpack("<27d", data)
@@ -277,6 +324,7 @@ def test_fast_profile_period_and_force_sign(start_emulator):
                 fx.append(values[21])
                 ext = np.array(values[14:21])
     finally:
+        r.world.send_signal(signal.SIGCONT)
         session.close()
     fx = np.array(fx)
     assert len(fx) >= 100
@@ -328,7 +376,7 @@ def test_malformed_flood_is_ignored_counted_and_causes_no_motion(start_emulator)
         assert status["connected"] is False
         events = []
         while (s := rx_sub.try_recv()) is not None:
-            events.append(WIRE_EVENT.unpack(bytes(s.payload.to_bytes())))
+            events += WIRE_EVENT.unpack_many(bytes(s.payload.to_bytes()))
         assert len(events) == 320
         assert {e[4] for e in events} == {1, 2, 4}
         assert sorted(e[2] for e in events if e[4] == 1) == [n for n in range(301) if n != 48]
@@ -374,6 +422,25 @@ def test_no_command_watchdog_shortened(start_emulator):
     assert 1.0 < elapsed < 4.0
     stderr = r.proc.stderr.read().decode()
     assert "no_command_timeout" in stderr and "first valid command" in stderr
+
+
+@pytest.mark.slow
+def test_no_command_timeout_is_reset_by_any_datagram_as_the_sockets_receive_timeout_is(start_emulator):
+    """The Sunrise application's timeout is a socket receive timeout: a datagram of any length, valid or
+    not, resets it.  1.5 s of 5-byte garbage every 0.1 s keeps a 1 s timeout from expiring; silence then
+    ends the application about 1 s later."""
+    r = start_emulator("wdany", 31245, 17045, "--no-command-timeout-s", "1.0")
+    r.recv_state()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 1.5:
+        r.send(b"hello")
+        time.sleep(0.1)
+    assert r.proc.poll() is None, "ended although a datagram came every 0.1 s"
+    t_silent = time.monotonic()
+    rc = r.proc.wait(10)
+    assert rc == 3 and 0.8 < time.monotonic() - t_silent < 3.0
+    stderr = r.proc.stderr.read().decode()
+    assert "no datagram for 1 s" in stderr and '"verdict": "wrong_length"' in stderr
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-"""iiwa 14 R820 kinematics: analytic FK values, IK round trips, Jacobian vs finite differences, reach."""
+"""iiwa 14 R820 / iiwa 7 R800 kinematics with media flanges and tools: analytic FK values, IK round trips, Jacobian vs finite differences, reach."""
 
 import math
 
@@ -158,3 +158,121 @@ def test_out_of_reach_and_too_close_are_clear_errors():
 def test_joint_vector_shape_is_checked():
     with pytest.raises(ValueError, match="7 elements"):
         kin.forward(np.zeros(6))
+
+
+# --- robot models, media flanges, tool: golden values from the hand calculation ---------------------
+
+JOINT_HOME = np.deg2rad(kin.APPLICATION_JOINT_HOME_DEG)
+
+
+def _hand_home_mm(d_bs, l_upper, l_fore, d_wf):
+    """The joint home worked by hand: the arm in the x-z plane, upper arm 30 deg from vertical, forearm
+    at 30 + 80 = 110 deg, the flange at 110 + 70 = 180 deg (pointing straight down)."""
+    x = l_upper * math.sin(math.radians(30)) + l_fore * math.sin(math.radians(110))
+    z = d_bs + l_upper * math.cos(math.radians(30)) + l_fore * math.cos(math.radians(110)) - d_wf
+    return np.array([x, 0.0, z]) * 1000.0
+
+
+@pytest.mark.parametrize("model, flange, offset_mm, expected_mm", [
+    ("iiwa14_r820", "none", None, (585.877, 0.0, 460.9226)),
+    ("iiwa7_r800", "none", None, (575.877, 0.0, 423.6021)),
+    ("iiwa7_r800", None, 26.0, (575.877, 0.0, 397.6021)),            # 0.152 m wrist-to-flange
+    ("iiwa14_r820", "media_flange_electric", None, (585.877, 0.0, 425.9226)),
+    ("iiwa14_r820", "media_flange_touch_pneumatic", None, (585.877, 0.0, 399.9226)),
+    ("iiwa7_r800", "media_flange_io", None, (575.877, 0.0, 388.6021)),
+    ("iiwa7_r800", "media_flange_touch_pneumatic", None, (575.877, 0.0, 362.6021)),
+])
+def test_joint_home_golden(model, flange, offset_mm, expected_mm):
+    arm = kin.make_kinematics(model, flange, offset_mm)
+    p, r = arm.forward(JOINT_HOME)
+    assert p * 1000.0 == pytest.approx(expected_mm, abs=1e-3)
+    m = kin.ROBOT_MODELS[model]
+    assert p * 1000.0 == pytest.approx(_hand_home_mm(m.d_base_shoulder_m, m.l_upper_arm_m, m.l_forearm_m,
+                                                     arm.wrist_to_flange_m), abs=1e-9)
+    assert r == pytest.approx(DOWN, abs=1e-12)                         # (pi, 0, pi)
+
+
+def test_kuka_link_lengths():
+    i14, i7 = kin.ROBOT_MODELS["iiwa14_r820"], kin.ROBOT_MODELS["iiwa7_r800"]
+    assert (i14.d_base_shoulder_m, i14.l_upper_arm_m, i14.l_forearm_m, i14.d_wrist_flange_m) == (0.360, 0.420, 0.400, 0.126)
+    assert (i7.d_base_shoulder_m, i7.l_upper_arm_m, i7.l_forearm_m, i7.d_wrist_flange_m) == (0.340, 0.400, 0.400, 0.126)
+    assert kin.FLANGES["media_flange_electric"] == kin.FLANGES["media_flange_pneumatic"] == kin.FLANGES["media_flange_io"] == 0.035
+    assert kin.FLANGES["media_flange_touch_pneumatic"] == 0.061 and kin.FLANGES["none"] == 0.0
+
+
+def test_application_cartesian_home_is_the_joint_home_of_an_iiwa7_with_152_mm():
+    """The application's hard-coded Cartesian home is (within 0.1 mm) its joint home on an iiwa 7 R800
+    with 0.152 m wrist-to-flange: the IK of HOME_POSE on that arm comes back to the joint home."""
+    arm = kin.make_kinematics("iiwa7_r800", flange_offset_mm=26.0)
+    q = arm.inverse((*HOME_POSE.position_m, *HOME_POSE.abc_rad), JOINT_HOME)
+    assert np.rad2deg(q) == pytest.approx(kin.APPLICATION_JOINT_HOME_DEG, abs=0.02)
+    # ... and not on an iiwa 14 with the bare flange: there the joint home is 10 mm and 63 mm away
+    p14, _ = kin.make_kinematics("iiwa14_r820").forward(JOINT_HOME)
+    assert p14 * 1000.0 - np.array([HOME_POSE.x_mm, HOME_POSE.y_mm, HOME_POSE.z_mm]) == pytest.approx(
+        [10.007, -0.05, 63.363], abs=1e-3)
+
+
+@pytest.mark.parametrize("model", list(kin.ROBOT_MODELS))
+@pytest.mark.parametrize("flange", list(kin.FLANGES))
+def test_home_pose_round_trip_every_model_and_flange(model, flange):
+    arm = kin.make_kinematics(model, flange)
+    q = arm.inverse((np.array(HOME_POSE.position_m), DOWN))
+    p, r = arm.forward(q)
+    assert p == pytest.approx(HOME_POSE.position_m, abs=1e-9) and r == pytest.approx(DOWN, abs=1e-9)
+    assert arm.within_limits(q) and abs(arm.arm_angle(q)) < 1e-9
+    # the wrist centre does not depend on the flange: the flange frame is wrist + d_wf * z
+    wrist = arm.joint_points(q)[3]
+    assert wrist == pytest.approx(p - arm.wrist_to_flange_m * r[:, 2], abs=1e-12)
+
+
+def test_jacobian_matches_finite_differences_iiwa7_flange_and_tcp():
+    tool = kin.make_tool({"name": "probe", "tcp_mm": [10.0, -5.0, 120.0], "tcp_abc_deg": [0.0, 0.0, 30.0]})
+    arm = kin.make_kinematics("iiwa7_r800", "media_flange_touch_pneumatic", tool=tool)
+    q = np.array([0.3, 0.5, -0.2, -1.3, 0.4, 0.9, 0.1])
+    h = 1e-7
+    for frame, fk in (("flange", arm.forward), ("tcp", arm.forward_tcp)):
+        jac = arm.jacobian(q, frame)
+        p0, r0 = fk(q)
+        for i in range(7):
+            dq = np.zeros(7)
+            dq[i] = h
+            p1, r1 = fk(q + dq)
+            assert (p1 - p0) / h == pytest.approx(jac[0:3, i], abs=1e-5)
+            assert kin.rotation_log(r0.T @ r1) / h == pytest.approx(r0.T @ jac[3:6, i], abs=1e-5)
+
+
+def test_tool_tcp_is_in_the_flange_frame():
+    arm = kin.make_kinematics("iiwa14_r820", tool={"name": "gripper", "tcp_mm": [0, 0, 100]})
+    p, r = arm.forward(JOINT_HOME)
+    p_tcp, r_tcp = arm.forward_tcp(JOINT_HOME)
+    assert p_tcp * 1000.0 == pytest.approx(p * 1000.0 + [0.0, 0.0, -100.0], abs=1e-9)   # flange points down
+    assert r_tcp == pytest.approx(r)
+    assert "gripper" in arm.describe() and "LBR iiwa 14 R820" in arm.describe()
+
+
+def test_module_level_api_is_the_stock_arm():
+    assert kin.DEFAULT_KINEMATICS == kin.make_kinematics()
+    assert kin.DEFAULT_KINEMATICS.wrist_to_flange_m == 0.126
+    q = np.array([0.1, 0.4, 0.0, -1.2, 0.0, 1.0, 0.2])
+    assert kin.forward(q)[0] == pytest.approx(kin.make_kinematics("iiwa14_r820", "none").forward(q)[0], abs=0)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"model": "iiwa14"}, "robot model 'iiwa14' unknown; expected one of iiwa14_r820, iiwa7_r800"),
+    ({"flange": "media"}, "flange 'media' unknown"),
+    ({"flange": "none", "flange_offset_mm": 35.0}, "either a flange"),
+    ({"flange_offset_mm": -1.0}, "flange_offset_mm: expected a number 0..500"),
+    ({"flange_offset_mm": math.nan}, "flange_offset_mm"),
+    ({"tool": {"tcp_mm": [0, 0]}}, "tool.tcp_mm: expected 3 finite numbers"),
+    ({"tool": {"mass_kg": 1.0}}, "tool: unknown key"),
+    ({"tool": 3}, "tool: expected"),
+])
+def test_make_kinematics_names_the_bad_key(kwargs, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(")):
+        kin.make_kinematics(**kwargs)
+
+
+def test_explicit_offset_names_a_matching_flange():
+    assert kin.make_kinematics(flange_offset_mm=35.0).flange_name == "media_flange_electric"
+    assert kin.make_kinematics(flange_offset_mm=26.0).flange_name == "custom"
+    assert kin.flange_names_for_offset(0.0612) == ["media_flange_touch_pneumatic"]

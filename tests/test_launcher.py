@@ -226,7 +226,8 @@ def test_rcbench_fault_on_absent_emulator_says_so():
 
 @pytest.mark.slow
 def test_rcbench_emulate_all_wires_the_bench_together(tmp_path):
-    """iiwa + crane + plant: the plant aligns on their positions and publishes the force at ~1 kHz."""
+    """iiwa + crane + world: the world aligns at the devices' start poses and records the force at 100 Hz
+    (in batches); the devices read the world's measurements."""
     import zenoh
 
     from rcbench.protocols.backplane import CONTACT_FORCE, PLANT_TRUTH, open_session
@@ -249,11 +250,11 @@ def test_rcbench_emulate_all_wires_the_bench_together(tmp_path):
         time.sleep(1.0)
         received = []
         while (sample := forces.try_recv()) is not None:
-            received.append(CONTACT_FORCE.unpack(sample.payload.to_bytes()))
+            received += CONTACT_FORCE.unpack_many(sample.payload.to_bytes())
         truth = None
         while (sample := truths.try_recv()) is not None:
-            truth = PLANT_TRUTH.unpack(sample.payload.to_bytes())
-        assert len(received) > 500
+            truth = PLANT_TRUTH.unpack_many(sample.payload.to_bytes())[-1]
+        assert len(received) > 50
         assert all(f[1] == 0.0 for f in received)             # aligned, nobody moves: no force
         assert truth is not None and truth[-1] == 1           # in contact
         assert truth[1] == pytest.approx(truth[6])            # payload surface under the ee after align

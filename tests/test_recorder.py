@@ -42,11 +42,12 @@ def test_round_trip_independent_reader(tmp_path):
     rec.event("warning", "force high", force_N=80.5)
     rec.trial_end("A", {"stop_reason": None})
     stats = rec.close()
-    assert stats.frames_dropped == 0 and stats.messages_written == 200 * 4 + 3
+    assert stats.frames_dropped == 0 and stats.frames_sent == 200 * 4 + 3 + 1   # + the final stats frame
 
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
+        assert summary.statistics.message_count == stats.messages_written
         by_topic = {c.topic: c for c in summary.channels.values()}
         schema = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
         assert by_topic["/control/cycle"].message_encoding == "ros1"
@@ -76,7 +77,11 @@ def test_round_trip_independent_reader(tmp_path):
         attachments = {a.name: a.data for a in reader.iter_attachments()}
     assert len(cycles) == 200
     assert cycles[5][1] == _cycle_values(5, t0 + 5 * 4_000_000)
-    assert cycles[5][0] == t0 + 5 * 4_000_000                        # log time = the cycle's t_ns
+    offset = int(metadata["recording"]["monotonic_to_utc_offset_ns"])
+    assert cycles[5][0] == t0 + 5 * 4_000_000 + offset               # log time = the cycle's t_ns, in UTC
+    assert abs(offset - (time.time_ns() - time.monotonic_ns())) < 50_000_000
+    assert metadata["clock"]["monotonic_to_utc_offset_ns"] == str(offset)
+    assert int(metadata["clock"]["drift_checks"]) >= 1 and abs(int(metadata["clock"]["max_drift_ns"])) < 1_000_000
     assert udp[0][1:] == (30002, payload_digest(pose), pose)
     assert can[3][1] == 0x101 and can[3][2] == payload_digest(bytes([3] * 8))
     assert [t[5] for t in timing].count(1) == 1 and timing[7][5] == 1 and timing[7][4] == 140_000
@@ -110,10 +115,13 @@ def test_sigkill_of_writer_keeps_all_but_the_last_second(tmp_path):
     assert stats.frames_dropped >= 50
     # everything older than ~1 s before the kill is on disk, read by an independent streaming reader
     times = []
+    cycle_channels = set()
     with open(path, "rb") as f:
         try:
             for r in StreamReader(f).records:
-                if type(r).__name__ == "Message":
+                if type(r).__name__ == "Channel" and r.topic == "/control/cycle":
+                    cycle_channels.add(r.id)
+                elif type(r).__name__ == "Message" and r.channel_id in cycle_channels:
                     times.append(struct.unpack_from("<qq", r.data))
         except Exception:
             pass      # the file ends mid-record or without a footer: what came before counts
@@ -217,10 +225,13 @@ def test_zenoh_telemetry_recorded_with_receive_time(tmp_path):
     assert stats.zenoh_samples >= 22
     got, logs, raw = [], [], []
     with open(tmp_path / "z.mcap", "rb") as f:
-        for sch, ch, msg in make_reader(f).iter_messages():
+        reader = make_reader(f)
+        recording = next(m for m in reader.iter_metadata() if m.name == "recording").metadata
+        offset = int(recording["monotonic_to_utc_offset_ns"])
+        for sch, ch, msg in reader.iter_messages():
             if ch.topic == "/emulator/iiwa/wire_rx":
                 got.append(msg.data)
-                assert msg.log_time >= struct.unpack_from("<q", msg.data)[0]   # own receive time
+                assert msg.log_time - offset >= struct.unpack_from("<q", msg.data)[0]   # own receive time
             elif ch.topic == "/emulator/iiwa/events":
                 assert sch.name == "foxglove.Log"
                 logs.append(json.loads(msg.data))
@@ -229,3 +240,169 @@ def test_zenoh_telemetry_recorded_with_receive_time(tmp_path):
     assert got == sent                                           # stored verbatim
     assert logs[0]["level"] == 3 and logs[0]["name"] == "iiwa" and '"length": 47' in logs[0]["message"]
     assert raw == [rs.encode_raw(bp.keys.truth("iiwa"), b"\x01\x02\x03")]
+
+
+def test_wall_clock_offset_and_drift_report():
+    from rcbench.harness.recorder import WallClock
+
+    clock = WallClock(warn_ns=1_000_000)
+    assert abs(clock.offset_ns - (time.time_ns() - time.monotonic_ns())) < 50_000_000
+    assert clock.check() is None                      # no drift on a quiet host
+    clock.offset_ns -= 2_500_000                      # as if the wall clock had been stepped by +2.5 ms
+    drift = clock.check()
+    assert drift is not None and 2_000_000 < drift < 3_000_000
+    assert clock.check() is None                      # reported once per further millisecond
+    assert clock.metadata()["max_drift_ns"] == str(clock.max_drift_ns) and clock.checks == 3
+
+
+def test_decoded_channels_beside_the_raw_records(tmp_path):
+    """iiwa datagrams and CAN frames decoded in the writer process (the raw records stay byte-exact),
+    events copied to /log with UTC timestamps, the 3D scene at ~30 Hz."""
+    from rcbench.protocols import crane
+
+    path = tmp_path / "d.mcap"
+    state = [0.1 * j for j in range(7)] + [1.0 + j for j in range(7)] + [-0.5 * j for j in range(7)] + \
+        [-12.5, 1.0, 2.0, 0.1, 0.2, 0.3]
+    status = crane.CraneStatus(crane.CraneState.REMOTE_ACTIVE, crane.FaultBits(0), crane.LimitBits(0), 0, 0, True, 5)
+    command = crane.encode_command(0, 2500, -100, True, 3)
+    rec = Recorder(path, None, {}, {})
+    rec.start()
+    t0 = time.monotonic_ns()
+    n = 100
+    for k in range(n):
+        t = t0 + k * 4_000_000
+        rec.udp_rx(t, 30008, struct.pack("<27d", *state))
+        rec.udp_tx(t + 1000, 30002, struct.pack("<6d", 575.0, 0.5, 397.5, 3.1, 0.0, 3.1))
+        rec.can_tx(t + 2000, 0x120, command)
+        rec.can_rx(t + 3000, 0x121, crane.encode_status(status))
+        rec.cycle(*_cycle_values(k, t))
+    rec.can_rx(t0, 0x121, command[:7] + bytes([command[7] ^ 0xFF]))   # bad CRC: decoded, crc_ok = 0
+    rec.event("info", "hello")
+    stats = rec.close()
+    assert stats.frames_dropped == 0
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        offset = int(next(m for m in reader.iter_metadata() if m.name == "recording").metadata[
+            "monotonic_to_utc_offset_ns"])
+        msgs = {}
+        for sch, ch, msg in reader.iter_messages(log_time_order=False):
+            msgs.setdefault(ch.topic, []).append((sch, msg))
+    schemas = {ch.topic: summary.schemas[ch.schema_id] for ch in summary.channels.values()}
+    st = struct.unpack(rs.IIWA_STATE._struct.format, msgs["/iiwa/state"][0][1].data)
+    assert len(msgs["/iiwa/state"]) == n and st[0] == t0 and list(st[1:28]) == state
+    assert list(st[28:34]) == [-w for w in state[21:27]]                   # the scheme's sign
+    assert "# monotonic ns" in schemas["/iiwa/state"].data.decode()       # units/descriptions as comments
+    cmd = rs.IIWA_COMMAND.unpack(msgs["/iiwa/command"][0][1].data)
+    assert cmd[1:4] == pytest.approx((0.575, 0.0005, 0.3975))
+    names = rs.TOPIC_BY_NAME["/crane/can/CraneCommand"].layout.names
+    c = dict(zip(names, struct.unpack(rs.TOPIC_BY_NAME["/crane/can/CraneCommand"].layout._struct.format,
+                                      msgs["/crane/can/CraneCommand"][0][1].data)))
+    assert c["TrolleySpeedRef_pct"] == pytest.approx(25.0) and c["HoistSpeedRef_pct"] == pytest.approx(-1.0)
+    assert c["Enable"] == 1 and c["crc_ok"] == 1
+    status_layout = rs.TOPIC_BY_NAME["/crane/can/CraneStatus"].layout
+    decoded = [dict(zip(status_layout.names, status_layout.unpack(m.data))) for _, m in msgs["/crane/can/CraneStatus"]]
+    assert decoded[0]["State"] == int(crane.CraneState.REMOTE_ACTIVE) and decoded[0]["AliveCounter"] == 5
+    assert [d["crc_ok"] for d in decoded].count(0) == 1 and len(decoded) == n + 1
+    assert len(msgs["/wire/can/rx"]) == n + 1                              # raw records all kept
+    (_, raw_log), = msgs["/events"]
+    (_, utc_log), = msgs["/log"]
+    a, b = json.loads(raw_log.data), json.loads(utc_log.data)
+    to_ns = lambda d: d["timestamp"]["sec"] * 10**9 + d["timestamp"]["nsec"]   # noqa: E731
+    assert to_ns(b) == to_ns(a) + offset and b["message"] == a["message"] == "hello"
+    scene = msgs.get("/scene/transforms", [])
+    if scene:                                                              # foxglove-sdk installed
+        assert schemas["/scene/transforms"].name == "foxglove.FrameTransforms"
+        assert schemas["/scene/transforms"].encoding == "protobuf"
+        assert abs(len(scene) - (n * 4 / 33 + 1)) <= 2                      # ~30 Hz over the cycles
+        assert len(msgs["/scene/entities"]) == len(scene)
+
+
+class _WsClient:
+    """The least WebSocket client that speaks to the Foxglove server (no extra dependency)."""
+
+    def __init__(self, port, subprotocol="foxglove.sdk.v1"):
+        import base64
+        import socket
+
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=10)
+        key = base64.b64encode(os.urandom(16)).decode()
+        self.sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                           f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                           f"Sec-WebSocket-Protocol: {subprotocol}\r\n\r\n").encode())
+        head = b""
+        while b"\r\n\r\n" not in head:
+            head += self.sock.recv(1)
+        self.status = head.split(b"\r\n", 1)[0].decode()
+
+    def _exact(self, n):
+        buf = b""
+        while len(buf) < n:
+            chunk = self.sock.recv(n - len(buf))
+            assert chunk, "connection closed"
+            buf += chunk
+        return buf
+
+    def frame(self):
+        b0, b1 = self._exact(2)
+        n = b1 & 0x7F
+        if n == 126:
+            (n,) = struct.unpack(">H", self._exact(2))
+        elif n == 127:
+            (n,) = struct.unpack(">Q", self._exact(8))
+        return b0 & 0x0F, self._exact(n)
+
+    def send_json(self, body):
+        data = json.dumps(body).encode()
+        mask = os.urandom(4)
+        head = bytes([0x81, 0x80 | 126]) + struct.pack(">H", len(data)) if len(data) >= 126 else bytes([0x81, 0x80 | len(data)])
+        self.sock.sendall(head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data)))
+
+
+def _listening_addresses(port):
+    out = set()
+    for line in open("/proc/net/tcp").read().splitlines()[1:]:
+        local, state = line.split()[1], line.split()[3]
+        addr, p = local.split(":")
+        if int(p, 16) == port and state == "0A":
+            out.add(".".join(str(int(addr[i:i + 2], 16)) for i in (6, 4, 2, 0)))
+    return out
+
+
+def test_live_server_serves_the_recorded_channels_on_loopback(tmp_path):
+    rec = Recorder(tmp_path / "live.mcap", None, {}, {}, live_port=0)
+    rec.start()
+    try:
+        port = int(rec.live_url.rsplit(":", 1)[1])
+        assert rec.live_url.startswith("ws://127.0.0.1:") and _listening_addresses(port) == {"127.0.0.1"}
+        t0 = time.monotonic_ns()
+        rec.cycle(*_cycle_values(0, t0))
+        rec.flush()
+        ws = _WsClient(port)
+        assert ws.status.startswith("HTTP/1.1 101")
+        channels = {}
+        deadline = time.monotonic() + 10
+        while "/control/cycle" not in channels and time.monotonic() < deadline:
+            op, data = ws.frame()
+            if op == 1:
+                body = json.loads(data)
+                if body.get("op") == "advertise":
+                    channels.update({c["topic"]: c for c in body["channels"]})
+        cycle = channels["/control/cycle"]
+        assert cycle["schemaName"] == "rcbench/ControlCycle" and cycle["encoding"] == "ros1"
+        ws.send_json({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": cycle["id"]}]})
+        time.sleep(0.3)
+        sent = [_cycle_values(k, t0 + k * 4_000_000) for k in range(1, 30)]
+        for values in sent:
+            rec.cycle(*values)
+        rec.flush()
+        got = None
+        while got is None and time.monotonic() < deadline:
+            op, data = ws.frame()
+            if op == 2 and data[0] == 1:
+                sub, log_time = struct.unpack_from("<IQ", data, 1)
+                got = (sub, log_time, struct.unpack(CYCLE_FMT, data[13:]))
+        assert got is not None and got[0] == 7 and got[2] in sent
+        assert abs(got[1] - time.time_ns()) < 60e9                    # UTC log time
+    finally:
+        rec.close()

@@ -1,4 +1,4 @@
-"""The offline simulation reproduces the paper's section IV-A results and the steady states of SPEC 2."""
+"""The offline simulation reproduces the paper's section IV-A results and the admittances' steady states (v_a = F/K)."""
 
 import subprocess
 import sys

@@ -1,7 +1,10 @@
 """``rcbench trials`` end to end: real emulator processes, real sockets and CAN frames, a real MCAP file.
 
-A short suite (tests/data/short_suite.toml: the shipped suite with one 6 s trial) keeps each run near
-15 s.  Ports of these tests: Zenoh 17500-17590, UDP 34000-34199, CAN multicast 43400-43499.
+A short suite (tests/data/short_suite.toml: the shipped suite's limits with one 6 s trial) keeps each run
+near 15 s per attempt.  The verdicts are the data model's (tests/attempts.py): an INVALID attempt is
+accepted only where the bench witness measured interference, and the claim is asserted on the valid
+attempt that decided the trial.  Ports of these tests: Zenoh 17500-17590, UDP 34000-34199, CAN multicast
+43400-43499.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import pytest
 from mcap.reader import make_reader
 
 from rcbench.protocols import crane as crane_proto
+from attempts import assert_invalid_only_by_the_witness, attempts, deciding_attempt, skip_if_witnessed
 
 SHORT_SUITE = Path(__file__).parent / "data" / "short_suite.toml"
 pytestmark = pytest.mark.slow
@@ -48,15 +52,25 @@ def _suite_with(tmp_path: Path, **supervisor: float) -> Path:
 
 
 def _stop_reason(result: dict) -> str:
-    trials = [t for t in result["trials"] if t["name"] == "short"]
-    return trials[0]["stop_reason"] or ""
+    return attempts(result, "short")[0]["stop_reason"] or ""
 
 
 def test_short_suite_passes_records_everything_and_analyze_agrees(tmp_path):
     out = tmp_path / "run"
-    run = subprocess.run(_trials_cmd(out, "e2e-pass", 17500, 34000, 43400), capture_output=True, text=True,
-                         timeout=180)
-    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    run = subprocess.run(_trials_cmd(out, "e2e-pass", 17500, 34000, 43400, "--attempts", "2"), capture_output=True, text=True,
+                         timeout=300)
+    code, result = _analyze_json(out / "trials.mcap")
+    # the witness sampled at >= 100 Hz through the run (steal, run-queue wait of every bench process)
+    from rcbench.harness.analysis import load_recording
+
+    witness = load_recording(out / "trials.mcap", topics=("/bench/witness", "/trial")).json["/bench/witness"]
+    t = [w["t_ns"] for w in witness]
+    assert len(t) >= 100 * (t[-1] - t[0]) / 1e9 * 0.9 and max(b - a for a, b in zip(t, t[1:])) < 100_000_000
+    assert {"control", "harness-io", "recorder", "iiwa", "crane"} <= set(witness[-1]["runq_ns"])
+
+    decided = deciding_attempt(result, "short")         # INVALID attempts only by the witness's evidence
+    assert decided["status"] == "PASS", [c for c in decided["criteria"] if c["passed"] is False]
+    assert run.returncode == 0 == code, run.stdout[-3000:] + run.stderr[-3000:]
     for name in ("trials.mcap", "report.md", "junit.xml", "trial_short.png"):
         assert (out / name).stat().st_size > 0, name
     assert "starting emulators" in run.stderr
@@ -68,7 +82,7 @@ def test_short_suite_passes_records_everything_and_analyze_agrees(tmp_path):
         topics = {c.topic: c for c in summary.channels.values()}
         for topic in ("/control/cycle", "/control/timing", "/wire/udp/tx", "/wire/udp/rx", "/wire/can/tx",
                       "/wire/can/rx", "/trial", "/events", "/emulator/iiwa/wire_rx", "/emulator/crane/wire_rx",
-                      "/plant/contact_force", "/plant/truth"):
+                      "/plant/contact_force", "/plant/truth", "/bench/witness"):
             assert topic in topics, topic
         schemas = summary.schemas
         assert schemas[topics["/control/cycle"].schema_id].encoding == "ros1msg"
@@ -90,17 +104,16 @@ def test_short_suite_passes_records_everything_and_analyze_agrees(tmp_path):
     x_mm = [struct.unpack("<6d", p)[0] for p in udp_tx]
     assert max(x_mm) - min(x_mm) > 50.0                      # the robot moved tens of mm
     assert all(crane_proto.crc8(d[:7]) == d[7] for d in can_tx)
-    assert [r["kind"] for r in trial_records] == ["start", "end"]
+    assert [r["kind"] for r in trial_records] == ["start", "end"] * len(attempts(result, "short"))
     assert crane_proto.decode_command(can_tx[-1]).enable is False    # the crane disabled at the end
 
-    # rcbench analyze: the same verdicts from the file alone
-    code, result = _analyze_json(out / "trials.mcap")
-    assert code == 0 and result["passed"] is True
+    # rcbench analyze gave the same verdicts from the file alone (above); the report has every attempt
+    assert result["passed"] is True and result["exit_code"] == 0
     junit = (out / "junit.xml").read_text()
-    assert 'failures="0"' in junit and 'name="short"' in junit
+    assert 'failures="0"' in junit and 'classname="short"' in junit
     report = (out / "report.md").read_text()
-    for criterion in result["trials"][0]["criteria"]:
-        assert f"| {criterion['name']} |" in report
+    for criterion in decided["criteria"]:
+        assert criterion["name"] in report
 
     # a file cut off mid-way still yields what it holds, with a warning
     data = (out / "trials.mcap").read_bytes()
@@ -111,15 +124,50 @@ def test_short_suite_passes_records_everything_and_analyze_agrees(tmp_path):
     assert truncated["trials"][0]["criteria"], "the first half of the trial is still judged"
 
 
+def test_controller_stalled_15_ms_once_in_each_attempt_fails_on_its_overruns(tmp_path):
+    """A 15 ms hang of the control process (SIGSTOP) in every attempt: no watchdog trip (30 ms), no
+    interference the witness could see, so the attempt is valid and FAILs on its skipped deadlines."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_trials_cmd(out, "e2e-hang", 17550, 34050, 43460, "--attempts", "2"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    stalled = 0
+    try:
+        while proc.poll() is None and stalled < 2:          # one stall in each of the 2 attempts
+            if _wait_for_trial_start(out / "trials.mcap", timeout_s=90, starts=stalled + 1, proc=proc):
+                time.sleep(1.0)
+                os.kill(proc.pid, signal.SIGSTOP)
+                time.sleep(0.015)
+                os.kill(proc.pid, signal.SIGCONT)
+                stalled += 1
+        proc.communicate(timeout=180)
+    finally:
+        proc.kill()
+    code, result = _analyze_json(out / "trials.mcap")
+    decided = deciding_attempt(result, "short")
+    overruns = [c for c in decided["criteria"] if c["name"] == "loop_overruns"][0]
+    assert decided["status"] == "FAIL" and overruns["passed"] is False and overruns["measured"] >= 3, overruns
+    watchdog = [c for c in decided["criteria"] if c["name"] == "watchdog_trips"][0]
+    assert watchdog["measured"] == 0
+    assert proc.returncode == 1 == code
+
+
 def test_force_limit_stops_the_trial_safely(tmp_path):
     out = tmp_path / "run"
     run = subprocess.run(_trials_cmd(out, "e2e-force", 17510, 34010, 43410,
                                      suite=_suite_with(tmp_path, max_force_N=8.0)),
                          capture_output=True, text=True, timeout=180)
-    assert run.returncode == 1
     code, result = _analyze_json(out / "trials.mcap")
-    reason = _stop_reason(result)
-    assert code == 1 and "limit 8 N" in reason and "|F| =" in reason
+    for attempt in attempts(result, "short"):           # every attempt stops on the force, valid or not
+        assert "limit 8 N" in (attempt["stop_reason"] or "") and "|F| =" in attempt["stop_reason"]
+    last = attempts(result, "short")[-1]
+    if last["status"] == "INVALID":        # the claim (the stop) holds all the same; the attempt is no FAIL ...
+        assert_invalid_only_by_the_witness(last)
+        # ... but a hold after it stopped on the same 8 N limit (the payload swinging back) is the controllers'
+        # FAIL unless witnessed (a stop outside the trials), and FAIL (exit 1) outranks no valid attempt (3)
+        held_failed = any(p["status"] == "FAIL" for p in result.get("phase_stops", []))
+        assert run.returncode == (1 if held_failed else 3) == code, result.get("phase_stops")
+    else:
+        assert last["status"] == "FAIL" and run.returncode == 1 == code
     with open(out / "trials.mcap", "rb") as f:
         frames = [m.data for _s, _c, m in make_reader(f).iter_messages(topics=["/wire/can/tx"])]
     last = [crane_proto.decode_command(d[24:32]) for d in frames[-3:]]
@@ -137,9 +185,14 @@ def test_emulator_killed_mid_trial_ends_it_safely_with_the_reason(tmp_path):
         stdout, stderr = proc.communicate(timeout=120)
     finally:
         proc.kill()
-    assert proc.returncode == 1, stderr[-2000:]
     code, result = _analyze_json(out / "trials.mcap")
     assert "plant" in _stop_reason(result) and "liveliness" in _stop_reason(result)
+    # a dead emulator ends the suite: one attempt, FAIL (or INVALID, by the witness's evidence only)
+    (only,) = attempts(result, "short")
+    if only["status"] == "INVALID":
+        assert proc.returncode == 3 == code
+    else:
+        assert proc.returncode == 1 == code, stderr[-2000:]
 
 
 def test_controller_hang_trips_the_crane_watchdog_and_the_verdict_says_so(tmp_path):
@@ -156,10 +209,14 @@ def test_controller_hang_trips_the_crane_watchdog_and_the_verdict_says_so(tmp_pa
     finally:
         proc.kill()
     code, result = _analyze_json(out / "trials.mcap")
-    trial = [t for t in result["trials"] if t["name"] == "short"][0]
-    assert "WATCHDOG" in (trial["stop_reason"] or "")
+    trial = attempts(result, "short")[0]
+    if "WATCHDOG" not in (trial["stop_reason"] or ""):
+        skip_if_witnessed(trial, f"stopped by {trial['stop_reason']!r}, not the PLC watchdog")
+    assert "WATCHDOG" in (trial["stop_reason"] or "")     # the cycle after the hang names every violation
     watchdog = [c for c in trial["criteria"] if c["name"] == "watchdog_trips"][0]
     assert watchdog["passed"] is False and watchdog["measured"] >= 1
+    if trial["status"] != "INVALID":      # the hang is the controller's: a valid attempt fails, exit 1
+        assert trial["status"] == "FAIL" and proc.returncode == 1 == code
 
 
 def test_real_hardware_path_needs_confirmation_and_prints_the_plan(tmp_path):
@@ -185,16 +242,22 @@ def test_hardware_path_against_emulators_on_other_loopback_addresses(tmp_path):
     out = tmp_path / "run"
     try:
         _wait_for_line(emulators, "iiwa: alive", timeout_s=60)
+        bench = tmp_path / "bench.toml"     # hardware needs the robot model, flange, rated speeds, axis mapping
+        bench.write_text(f'[robot]\nip = "127.0.0.2"\nport = 34102\nmodel = "iiwa14_r820"\nflange = "none"\n'
+                         f'[pc]\nip = "127.0.0.3"\nport = 34108\n[crane]\nchannel = "{can}"\n'
+                         f'rated_speed_mps = {{ bridge = 0.5, trolley = 0.5, hoist = 0.2 }}\n'
+                         f'robot_x_axis = "trolley"\nrobot_x_sign = 1\n')
         run = subprocess.run([sys.executable, "-m", "rcbench", "trials", "--suite", str(SHORT_SUITE),
-                              "--robot-ip", "127.0.0.2", "--pc-ip", "127.0.0.3", "--command-port", "34102",
-                              "--state-port", "34108", "--crane-channel", can, "--confirm-hardware",
+                              "--bench-file", str(bench), "--confirm-hardware", "--attempts", "1",
                               "--out", str(out)], capture_output=True, text=True, timeout=180)
     finally:
         emulators.send_signal(signal.SIGINT)
         emulators.communicate(timeout=30)
     assert "starting emulators" not in run.stderr and "Real hardware" in run.stderr
     _code, result = _analyze_json(out / "trials.mcap")
-    trial = [t for t in result["trials"] if t["name"] == "short"][0]
+    trial = attempts(result, "short")[-1]        # the path is the claim here, not the verdict
+    if trial["stop_reason"]:
+        skip_if_witnessed(trial, f"stopped: {trial['stop_reason']}")
     assert trial["complete"] and trial["stop_reason"] is None, run.stderr[-3000:]
     with open(out / "trials.mcap", "rb") as f:
         reader = make_reader(f)
@@ -204,17 +267,21 @@ def test_hardware_path_against_emulators_on_other_loopback_addresses(tmp_path):
     assert rx > 100                                   # state datagrams from 127.0.0.2 were accepted
 
 
-def _wait_for_trial_start(path: Path, timeout_s: float) -> None:
+def _wait_for_trial_start(path: Path, timeout_s: float, starts: int = 1, proc: subprocess.Popen | None = None) -> bool:
+    """Until the recording holds ``starts`` trial start records (True), or ``proc`` ended (False)."""
     from rcbench.harness.analysis import load_recording     # reads a file that is still being written
 
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if path.exists():
             try:
-                if any(r.get("kind") == "start" for r in load_recording(path).trial_records()):
-                    return
+                records = load_recording(path, topics=("/trial",)).trial_records()
+                if sum(r.get("kind") == "start" for r in records) >= starts:
+                    return True
             except Exception:       # noqa: BLE001 - not even a header yet: try again
                 pass
+        if proc is not None and proc.poll() is not None:
+            return False
         time.sleep(0.2)
     raise TimeoutError(f"no trial started in {path} within {timeout_s} s")
 

@@ -1,0 +1,539 @@
+"""The emulated world: every piece of physics that must stay consistent, integrated in ONE loop.
+
+The arm's motion (the iiwa servo following its set-points), the payload (pendulum and contact) and the
+crane's drives (ramp generator, velocity lag, position, limit switches) advance together in fixed steps
+(``tick_s``, 1 ms) of one process.  The iiwa and PLC emulators are *protocol* processes: they speak UDP
+and CAN with the harness, and exchange set-points and measurements with this world over Zenoh
+(:attr:`Keys.arm_setpoint`, :attr:`Keys.drive_setpoint` in; :attr:`Keys.arm_measurement`,
+:attr:`Keys.drive_measurement` out, outside the recorded key space).
+
+Time is the wall clock (CLOCK_MONOTONIC).  The loop wakes every ``wake_period_s`` (4 ms) and integrates
+the steps up to now; after a pause of this process (SIGSTOP, the host stealing the CPU) it integrates the
+elapsed time in the same fixed steps with the last inputs held — as the real world goes on while a link
+is silent — never one big step and never frozen.  Only a pause beyond ``max_catchup_s`` (a debugger)
+loses the older time.  A set-point carries the time its device received it and is applied after the
+device's dead time (the arm servo's 5 ms, the drive's), so the Zenoh hop and this loop's wake period
+(both shorter than the dead time) do not change the physics; a set-point that arrives later than that
+(its device was paused) is applied at the next step: to the world, a paused device is a link delay.
+A device that sent no set-point holds its last.
+
+Outputs: the measurements to the devices every wake (one :data:`WORLD_MEASUREMENT` for both); the
+recorded telemetry: ``Keys.contact_force`` with every measurement (the force the devices were sent, same
+stamp), ``Keys.plant_truth``, ``Keys.ee_position`` and ``Keys.trolley_position`` (same layouts as
+before) every ``telemetry_period_s`` of world time, all sent in
+batches of :data:`TELEMETRY_BATCH_S` (one Zenoh put per batch: :class:`SampleBatch`).  The world keeps the backplane name ``plant`` (keys ``rcbench/<bench>/plant/...``,
+its liveliness token, the ``align`` control): it is the plant grown into the world, and a harness that
+knows the plant needs no change.  ``rcbench emulate world`` and ``rcbench emulate plant`` start it.
+
+Devices send their physical parameters (:meth:`Keys.device_config`: the servo's lag, limits and dead time;
+the drives' ramps, lag, limits and start position) when they start and then twice a second; the world
+starts from the packaged defaults and takes a device's start pose / position when a new device instance
+appears (and re-aligns the payload then).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+import tomllib
+from collections import deque
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rcbench.controllers import kinematics as kin
+from rcbench.controllers.plant import CONTACT_MODES, DynamicPendulum, PendulumParams
+from rcbench.emulators.base import Emulator, clip, decode_json_object
+from rcbench.emulators.faults import FaultSettings, add_fault_arguments, faults_from_args
+from rcbench.protocols.backplane import (
+    ARM_SETPOINT, CONTACT_FORCE, DEFAULT_BASE_PORT, DEFAULT_BENCH, DRIVE_SETPOINT, EE_POSITION, PLANT_TRUTH,
+    TROLLEY_POSITION, WORLD_MEASUREMENT, BackplaneConfig,
+)
+from rcbench.protocols.crane import AXES
+from rcbench.protocols.iiwa import HOME_POSE
+
+DEFAULT_CONFIG_PATH = Path(__file__).with_name("plant.toml")
+
+#: fault settings that have no meaning for the world (it has no wire and no sensor)
+_NOT_APPLICABLE_FAULTS = ("loss_pct", "delay_s", "jitter_s", "duplicate_pct", "force_noise_N",
+                          "force_bias_N", "force_spike_N", "force_spike_rate_hz", "estop")
+
+
+# --- configuration -----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PlantEmulatorSettings:
+    """The ``[emulator]`` table of plant.toml (the world loop)."""
+
+    tick_s: float = 0.001                # the fixed integration step
+    wake_period_s: float = 0.004         # how often the loop wakes, integrates up to now and publishes
+    telemetry_period_s: float = 0.01     # recorded telemetry (contact force, truth, ee, trolley)
+    max_catchup_s: float = 5.0           # a pause longer than this loses the older time
+    max_extrapolation_s: float = 0.05    # kept for old plant.toml files; the world needs no extrapolation
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"{f.name} must be a finite number, got {value!r}")
+            object.__setattr__(self, f.name, float(value))
+        if not (0.0 < self.tick_s <= 0.001):
+            raise ValueError(f"tick_s must be in (0, 0.001] s (the world steps at >= 1 kHz), got {self.tick_s}")
+        if not (self.tick_s <= self.wake_period_s <= 0.005):
+            raise ValueError(f"wake_period_s must be in [tick_s, 0.005] s (below the servo dead time), "
+                             f"got {self.wake_period_s}")
+        if self.telemetry_period_s < self.tick_s:
+            raise ValueError(f"telemetry_period_s must be >= tick_s, got {self.telemetry_period_s}")
+        if self.max_extrapolation_s < 0.0:
+            raise ValueError(f"max_extrapolation_s must be >= 0, got {self.max_extrapolation_s}")
+        if self.max_catchup_s < self.tick_s:
+            raise ValueError(f"max_catchup_s must be >= tick_s, got {self.max_catchup_s}")
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    pendulum: PendulumParams = PendulumParams()
+    emulator: PlantEmulatorSettings = PlantEmulatorSettings()
+
+    @classmethod
+    def from_toml(cls, path: str | Path = DEFAULT_CONFIG_PATH) -> "PlantConfig":
+        """Load plant.toml; an unknown table or key, or a bad value, is a ValueError naming it."""
+        path = Path(path)
+        with path.open("rb") as fh:           # FileNotFoundError names the path
+            try:
+                doc = tomllib.load(fh)
+            except tomllib.TOMLDecodeError as exc:
+                raise ValueError(f"{path}: {exc}") from None
+        tables = {"pendulum": PendulumParams, "emulator": PlantEmulatorSettings}
+        unknown = sorted(set(doc) - set(tables))
+        if unknown:
+            raise ValueError(f"{path}: unknown table(s) {unknown}; known: {sorted(tables)}")
+        built: dict[str, Any] = {}
+        for table, kind in tables.items():
+            values = doc.get(table, {})
+            if not isinstance(values, dict):
+                raise ValueError(f"{path}: [{table}] must be a table")
+            known = {f.name for f in fields(kind)}
+            bad = sorted(set(values) - known)
+            if bad:
+                raise ValueError(f"{path}: [{table}] unknown key(s) {bad}; known: {sorted(known)}")
+            try:
+                built[table] = kind(**values)
+            except (ValueError, TypeError) as exc:
+                raise ValueError(f"{path}: [{table}] {exc}") from None
+        return cls(**built)
+
+
+# --- the arm and the drives as the world integrates them -------------------------------------------
+
+def _arm_defaults() -> dict[str, Any]:
+    from rcbench.emulators.iiwa import IiwaConfig
+
+    return IiwaConfig().world_arm_config(instance=0)
+
+
+def _drive_defaults() -> dict[str, Any]:
+    from rcbench.emulators.crane import CraneConfig
+
+    return CraneConfig().world_drive_config(instance=0)
+
+
+class _Delayed:
+    """Set-points waiting for their apply time (``t_ns`` + dead time), in arrival order."""
+
+    def __init__(self) -> None:
+        self.items: deque[tuple[int, tuple]] = deque()
+        self.late = 0              # applied after their due time (the device or the link was paused)
+
+    def push(self, apply_ns: int, values: tuple) -> None:
+        self.items.append((apply_ns, values))
+
+    def due(self, step_ns: int):
+        """The set-points due by ``step_ns`` (those due earlier than the step count as late)."""
+        while self.items and self.items[0][0] <= step_ns:
+            apply_ns, values = self.items.popleft()
+            if step_ns - apply_ns >= 1_000_000:
+                self.late += 1
+            yield values
+
+
+class WorldArm:
+    """The flange, servoed to its set-points after the dead time (a :class:`CartesianServo`)."""
+
+    def __init__(self, config: dict[str, Any]) -> None:
+        self.instance = None
+        self.configure(config, reset=True)
+
+    def configure(self, config: dict[str, Any], reset: bool) -> None:
+        from rcbench.emulators.iiwa import CartesianServo
+
+        self.dead_time_ns = int(config["dead_time_s"] * 1e9)
+        if reset:
+            x, y, z, a, b, c = config["home"]
+            self.servo = CartesianServo(np.array([x, y, z]), kin.euler_zyx_to_matrix(a, b, c),
+                                        config["servo_tau_s"], config["max_speed_mps"], config["max_accel_mps2"],
+                                        config["max_angular_speed_radps"])
+            self.instance = config["instance"]
+        else:
+            s = self.servo
+            s.tau_s, s.max_speed_mps = config["servo_tau_s"], config["max_speed_mps"]
+            s.max_accel_mps2, s.max_angular_speed_radps = config["max_accel_mps2"], config["max_angular_speed_radps"]
+
+    def apply(self, setpoint: tuple) -> None:
+        x, y, z, a, b, c, hold = setpoint
+        if hold:
+            self.servo.hold()
+        else:
+            self.servo.set_target(np.array([x, y, z]), kin.euler_zyx_to_matrix(a, b, c))
+
+
+class WorldDrives:
+    """The crane's three drives (:class:`rcbench.emulators.crane.AxisDrive`), asked speeds held."""
+
+    def __init__(self, config: dict[str, Any]) -> None:
+        self.instance = None
+        self.targets_mps = [0.0, 0.0, 0.0]
+        self.configure(config, reset=True)
+
+    def configure(self, config: dict[str, Any], reset: bool) -> None:
+        from rcbench.emulators.crane import AxisConfig, AxisDrive
+
+        self.dead_time_ns = int(config["dead_time_s"] * 1e9)
+        axes = {a: AxisConfig(**config["axes"][a]) for a in AXES}
+        if reset:
+            self.drives = [AxisDrive(a, axes[a], config["start_m"][a]) for a in AXES]
+            self.targets_mps = [0.0, 0.0, 0.0]
+            self.instance = config["instance"]
+        else:
+            for drive in self.drives:
+                drive.config = axes[drive.name]
+
+    def apply(self, setpoint: tuple) -> None:
+        self.targets_mps = [float(v) for v in setpoint]
+
+    def step(self, dt_s: float) -> None:
+        for drive, target in zip(self.drives, self.targets_mps):
+            drive.step(dt_s, target)
+
+    @property
+    def trolley(self):
+        return self.drives[1]
+
+    @property
+    def bridge(self):
+        return self.drives[0]
+
+    @property
+    def hoist(self):
+        return self.drives[2]
+
+
+# --- the emulator ------------------------------------------------------------------------------------
+
+class WorldEmulator(Emulator):
+    name = "plant"        # the backplane name of the world: the plant grown into it (see the module doc)
+
+    def __init__(self, backplane: BackplaneConfig, config: PlantConfig | None = None,
+                 faults: FaultSettings | None = None, seed: int | None = None) -> None:
+        self.config = config or PlantConfig()
+        super().__init__(backplane, faults, tick_s=self.config.emulator.tick_s, seed=seed)
+        settings = self.config.emulator
+        self._step_ns = int(round(settings.tick_s * 1e9))
+        self._wake_ns = int(round(settings.wake_period_s * 1e9))
+        self._telemetry_ns = int(round(settings.telemetry_period_s * 1e9))
+        self._max_catchup_steps = int(settings.max_catchup_s * 1e9) // self._step_ns
+        self.pendulum = DynamicPendulum(self.config.pendulum)
+        self.arm = WorldArm(_arm_defaults())
+        self.drives = WorldDrives(_drive_defaults())
+        self._arm_pending = _Delayed()
+        self._drive_pending = _Delayed()
+        self.t_ns: int | None = None          # the world's time: the end of the last step
+        self._next_telemetry_ns = 0
+        self._last_force_ns: int | None = None
+        self._align_requested = False          # (the first step aligns anyway)
+        self._subs: dict[str, Any] = {}
+        self._pubs: dict[str, Any] = {}
+        self._batches_by_name: dict[str, Any] = {}
+        # counters
+        self.aligns = 0
+        self.steps = 0
+        self.wakes = 0
+        self.bad_samples = 0
+        self.rejected_controls = 0
+        self.rejected_configs = 0
+        self.catchup_gaps = 0                  # pauses longer than max_catchup_s (time lost)
+        self.max_catchup_steps = 0             # the most steps one wake integrated
+        self.divergences = 0
+        self.arm_setpoints = 0
+        self.drive_setpoints = 0
+        self.drive_moves = 0                   # drive set-points asking for motion
+
+    # --- Emulator interface -------------------------------------------------------------------
+    def setup(self) -> None:
+        import zenoh
+
+        fifo = zenoh.handlers.FifoChannel
+        s, k = self.session, self.keys
+        self._subs["arm"] = s.declare_subscriber(k.arm_setpoint, fifo(4096))
+        self._subs["drive"] = s.declare_subscriber(k.drive_setpoint, fifo(4096))
+        self._subs["iiwa_config"] = s.declare_subscriber(k.device_config("iiwa"), fifo(16))
+        self._subs["crane_config"] = s.declare_subscriber(k.device_config("crane"), fifo(16))
+        self._subs["control"] = s.declare_subscriber(k.control(self.name), fifo(16))
+        self._pubs["measurement"] = s.declare_publisher(k.world_measurement, express=True)
+        for name, key in (("force", k.contact_force), ("truth", k.plant_truth), ("ee", k.ee_position),
+                          ("trolley", k.trolley_position)):
+            self._pubs[name] = s.declare_publisher(key)
+            self._batches_by_name[name] = self.batch(self._pubs[name])
+        self._warn_ignored_faults(self.faults)
+
+    def teardown(self) -> None:
+        for sub in self._subs.values():
+            sub.undeclare()
+        self._subs.clear()
+        for pub in self._pubs.values():
+            pub.undeclare()
+        self._pubs.clear()
+
+    def on_faults_changed(self, old: FaultSettings, new: FaultSettings) -> None:
+        self._warn_ignored_faults(new)
+
+    def next_deadline_ns(self, now_ns: int) -> int:
+        if self.t_ns is None:
+            return now_ns + self._wake_ns
+        return max(self.t_ns + self._wake_ns, now_ns + self._step_ns // 2)
+
+    def tick(self, now_ns: int) -> None:
+        self.wakes += 1
+        self._poll_configs()
+        self._poll_control()
+        self._poll_setpoints()
+        if self.t_ns is None:
+            self.t_ns = self._next_telemetry_ns = now_ns - now_ns % self._step_ns
+        self.advance_to(now_ns)
+        self._publish_measurements()
+        if self._pubs and self.t_ns != self._last_force_ns:    # (a wake with no step adds no sample)
+            # every force the devices are sent is recorded, with the same stamp: a state datagram's force
+            # can be traced to its world sample (bench/_force_to_crane.py)
+            self._last_force_ns = self.t_ns
+            self._batches_by_name["force"].add(self.t_ns, CONTACT_FORCE.pack(self.t_ns, self.pendulum.force_N, 0.0, 0.0))
+
+    def advance_to(self, now_ns: int) -> None:
+        """Integrate the fixed steps up to ``now_ns`` (the last inputs held between set-points)."""
+        n = (now_ns - self.t_ns) // self._step_ns
+        if n > self._max_catchup_steps:
+            self.catchup_gaps += 1
+            self.event("warning", f"world paused {(now_ns - self.t_ns) / 1e9:.3f} s: more than max_catchup_s; "
+                       "the older time is skipped")
+            self.t_ns += (n - self._max_catchup_steps) * self._step_ns
+            n = self._max_catchup_steps
+        self.max_catchup_steps = max(self.max_catchup_steps, n)
+        dt_s = self._step_ns / 1e9
+        for _ in range(n):
+            self._step(dt_s)
+
+    def status(self) -> dict[str, Any]:
+        p = self.pendulum
+        servo = self.arm.servo
+        return {
+            "contact_mode": p.params.contact, "mass_kg": p.params.mass_kg, "rope_m": p.params.rope_m,
+            "aligned": self.aligns > 0, "aligns": self.aligns, "steps": self.steps, "wakes": self.wakes,
+            "force_N": round(p.force_N, 6), "sway_rad": round(p.theta_rad, 6), "in_contact": p.in_contact,
+            "arm_setpoints": self.arm_setpoints, "drive_setpoints": self.drive_setpoints,
+            "late_arm_setpoints": self._arm_pending.late, "late_drive_setpoints": self._drive_pending.late,
+            "bad_samples": self.bad_samples, "rejected_controls": self.rejected_controls,
+            "rejected_configs": self.rejected_configs,
+            "catchup_gaps": self.catchup_gaps, "max_catchup_steps": self.max_catchup_steps,
+            "divergences": self.divergences,
+            "ee_m": [round(float(v), 6) for v in servo.position_m],
+            "trolley_m": round(self.drives.trolley.x_m, 6),
+            "ignored_faults": sorted(k for k in self.faults.active if k in _NOT_APPLICABLE_FAULTS),
+        }
+
+    # --- the step -----------------------------------------------------------------------------
+    def _step(self, dt_s: float) -> None:
+        step_end = self.t_ns + self._step_ns
+        for setpoint in self._arm_pending.due(step_end):
+            self.arm.apply(setpoint)
+        for setpoint in self._drive_pending.due(step_end):
+            self.drives.apply(setpoint)
+        servo = self.arm.servo
+        servo.step(dt_s)
+        self.drives.step(dt_s)
+        self.t_ns = step_end
+        self.steps += 1
+        self._integrate_payload()
+        if step_end >= self._next_telemetry_ns and self._pubs:
+            # on the world's time grid, so a caught-up pause is recorded as the world lived it
+            self._next_telemetry_ns += self._telemetry_ns
+            if self._next_telemetry_ns <= step_end:
+                self._next_telemetry_ns = step_end + self._telemetry_ns
+            self._publish_telemetry()
+
+    def _integrate_payload(self) -> None:
+        dt_s = self._step_ns / 1e9
+        servo = self.arm.servo
+        ee_x, ee_v = servo.x_m, servo.vx_mps
+        trolley = self.drives.trolley
+        if self._align_requested or self.aligns == 0:
+            self._align(ee_x, trolley.x_m)
+            return
+        try:
+            self.pendulum.step(dt_s, ee_x, trolley.x_m, ee_v_mps=ee_v, trolley_v_mps=trolley.v_mps)
+        except ValueError as exc:
+            # An input jump the contact cannot absorb (e.g. a teleported end-effector): start again.
+            self.divergences += 1
+            self.event("warning", f"plant diverged ({exc}); re-aligning")
+            self._align(ee_x, trolley.x_m)
+
+    def _align(self, ee_x: float, trolley_x: float) -> None:
+        self.pendulum.align(ee_x, trolley_x)
+        self._align_requested = False
+        self.aligns += 1
+        self.event("info", "plant aligned", ee_x_m=ee_x, trolley_x_m=trolley_x)
+
+    # --- inputs -------------------------------------------------------------------------------
+    def _poll_setpoints(self) -> None:
+        for key, layout, pending, dead_ns in (("arm", ARM_SETPOINT, self._arm_pending, self.arm.dead_time_ns),
+                                              ("drive", DRIVE_SETPOINT, self._drive_pending,
+                                               self.drives.dead_time_ns)):
+            sub = self._subs[key]
+            while (sample := sub.try_recv()) is not None:
+                try:
+                    values = layout.unpack(sample.payload.to_bytes())
+                except ValueError:
+                    self.bad_samples += 1
+                    continue
+                pending.push(values[0] + dead_ns, values[1:])
+                if key == "arm":
+                    self.arm_setpoints += 1
+                else:
+                    self.drive_setpoints += 1
+                    self.drive_moves += any(values[1:])
+
+    def _poll_configs(self) -> None:
+        for key, model in (("iiwa_config", self.arm), ("crane_config", self.drives)):
+            sub = self._subs[key]
+            while (sample := sub.try_recv()) is not None:
+                try:
+                    config = decode_json_object(bytes(sample.payload.to_bytes()), key)
+                    # a new device instance brings its start state, unless it already sent set-points
+                    # (its first config was lost while this world came up: keep the motion)
+                    commanded = self.arm_setpoints if key == "iiwa_config" else self.drive_moves
+                    new_instance = config.get("instance") != model.instance and commanded == 0
+                    model.configure(config, reset=new_instance)
+                    model.instance = config.get("instance")
+                except (ValueError, TypeError, KeyError) as exc:
+                    self.rejected_configs += 1
+                    self.event("warning", f"rejected {key}: {clip(str(exc))}")
+                    continue
+                if new_instance:
+                    self.event("info", f"{key.split('_')[0]} instance {config['instance']}: its start state "
+                               "taken, payload re-aligned")
+                    self._align_requested = True
+
+    def _poll_control(self) -> None:
+        while True:
+            sample = self._subs["control"].try_recv()
+            if sample is None:
+                return
+            try:
+                command = decode_json_object(bytes(sample.payload.to_bytes()), "control command")
+                if set(command) - {"align"} or not isinstance(command.get("align", False), bool):
+                    raise ValueError('expected {"align": true}')
+            except ValueError as exc:
+                self.rejected_controls += 1
+                self.event("warning", f"rejected control command: {clip(str(exc))}")
+                continue
+            if command.get("align"):
+                self._align_requested = True
+
+    # --- outputs ------------------------------------------------------------------------------
+    def _publish_measurements(self) -> None:
+        servo = self.arm.servo
+        p, v, r, tgt = servo.position_m, servo.velocity_mps, servo.rotation, servo.target_position_m
+        values = [float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2]),
+                  *(float(x) for x in r.ravel()), float(tgt[0]), float(tgt[1]), float(tgt[2]),
+                  self.pendulum.force_N, 0.0, 0.0]
+        for d in self.drives.drives:
+            values += [d.cmd_mps, d.setpoint_mps, d.v_mps, d.x_m]
+        values.append(int(self.drives.instance or 0))
+        self._pubs["measurement"].put(WORLD_MEASUREMENT.pack(self.t_ns, *values))
+
+    def _publish_telemetry(self) -> None:
+        p, t = self.pendulum, self.t_ns
+        ee = self.arm.servo.position_m
+        d = self.drives
+        b = self._batches_by_name
+        b["truth"].add(t, PLANT_TRUTH.pack(
+            t, p.payload_x_m, d.hoist.x_m - p.payload_drop_m, p.theta_rad, p.omega_radps,
+            p.trolley_x_m, p.ee_x_m, 1 if p.in_contact else 0))
+        b["ee"].add(t, EE_POSITION.pack(t, float(ee[0]), float(ee[1]), float(ee[2])))
+        b["trolley"].add(t, TROLLEY_POSITION.pack(t, d.trolley.x_m, d.bridge.x_m, d.hoist.x_m))
+
+    def _warn_ignored_faults(self, faults: FaultSettings) -> None:
+        ignored = sorted(k for k in faults.active if k in _NOT_APPLICABLE_FAULTS)
+        if ignored:
+            self.event("warning", f"faults {ignored} do not apply to the world (no wire, true force); ignored")
+
+
+#: the plant emulator of earlier versions is the world
+PlantEmulator = WorldEmulator
+
+
+# --- command line ------------------------------------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG_PATH,
+                        help="world TOML (default: the packaged plant.toml)")
+    parser.add_argument("--bench", default=DEFAULT_BENCH, help="bench name (Zenoh key prefix)")
+    parser.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT, help="backplane base port")
+    parser.add_argument("--router", default=None, help="zenohd endpoint, e.g. tcp/127.0.0.1:7447")
+    parser.add_argument("--mass-kg", type=float, default=None, help="payload mass (kg)")
+    parser.add_argument("--rope-m", type=float, default=None, help="rope length (m)")
+    parser.add_argument("--contact", choices=CONTACT_MODES, default=None, help="contact mode")
+    parser.add_argument("--contact-stiffness", type=float, default=None, metavar="N_PER_M",
+                        help="penalty contact stiffness (N/m)")
+    parser.add_argument("--contact-damping", type=float, default=None, metavar="NS_PER_M",
+                        help="penalty contact damping (N s/m)")
+    parser.add_argument("--tick-s", type=float, default=None, help="integration step (s), <= 0.001")
+    parser.add_argument("--seed", type=int, default=None, help="random seed (default: a new one per run, in the status)")
+    parser.add_argument("--duration-s", type=float, default=None, help="exit after this long (tests)")
+    add_fault_arguments(parser)
+
+
+def config_from_args(args: argparse.Namespace) -> PlantConfig:
+    config = PlantConfig.from_toml(args.config)
+    overrides = {"mass_kg": args.mass_kg, "rope_m": args.rope_m, "contact": args.contact,
+                 "contact_stiffness_N_per_m": args.contact_stiffness,
+                 "contact_damping_Ns_per_m": args.contact_damping}
+    pendulum = replace(config.pendulum, **{k: v for k, v in overrides.items() if v is not None})
+    emulator = config.emulator if args.tick_s is None else replace(config.emulator, tick_s=args.tick_s)
+    return PlantConfig(pendulum, emulator)
+
+
+def build_from_args(args: argparse.Namespace) -> WorldEmulator:
+    backplane = BackplaneConfig(bench=args.bench, base_port=args.base_port, router=args.router)
+    return WorldEmulator(backplane, config_from_args(args), faults_from_args(args), seed=args.seed)
+
+
+def main(argv: list[str] | None = None, prog: str = "python -m rcbench.emulators.world") -> int:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    try:
+        emulator = build_from_args(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"world: error: {exc}", file=sys.stderr)
+        return 2
+    emulator.install_signal_handlers()
+    return emulator.run(duration_s=args.duration_s)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

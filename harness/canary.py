@@ -1,0 +1,62 @@
+"""A SCHED_FIFO 99 canary pinned to one CPU, for the bench witness (``harness/witness.py``).
+
+``python -m rcbench.harness.canary CPU FD``: pinned to ``CPU`` at SCHED_FIFO 99 if permitted, it sleeps
+1 ms at a time on an absolute grid and writes ``RECORD`` (deadline_ns, wake_ns) to ``FD`` for every
+wake-up later than ``LATE_REPORT_NS``.  Nothing in user space can delay a top-priority thread on its own
+CPU, so its lateness is the platform's.  Its first record is (-1, 1 if SCHED_FIFO was obtained else 0).
+Standard library only: it starts fast and stays small.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import os
+import signal
+import struct
+import sys
+import time
+
+CANARY_PERIOD_NS = 1_000_000         # sleeps 1 ms at a time
+CANARY_PRIORITY = 99                 # SCHED_FIFO top priority
+LATE_REPORT_NS = 200_000             # later wake-ups are reported (an idle vCPU's p99 is ≈ 155 µs here)
+RECORD = struct.Struct("<qq")        # deadline_ns, wake_ns
+
+
+def main(cpu: int, fd: int) -> int:
+    libc = ctypes.CDLL("libc.so.6", use_errno=True)
+    libc.prctl(1, signal.SIGKILL)          # PR_SET_PDEATHSIG: never outlive the witness at top priority
+    os.sched_setaffinity(0, {cpu})
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(CANARY_PRIORITY))
+        rt = 1
+    except (PermissionError, OSError):
+        rt = 0
+    libc.mlockall(3)                       # MCL_CURRENT | MCL_FUTURE: no page fault makes it late
+    gc.disable()
+    os.set_blocking(fd, False)
+    os.write(fd, RECORD.pack(-1, rt))
+    parent = os.getppid()
+    period, now_ns, sleep, write, pack = CANARY_PERIOD_NS, time.monotonic_ns, time.sleep, os.write, RECORD.pack
+    nxt = now_ns() + period
+    n = 0
+    while True:
+        rem = nxt - now_ns()
+        if rem > 0:
+            sleep(rem / 1e9)
+        now = now_ns()
+        if now - nxt >= LATE_REPORT_NS:
+            try:
+                write(fd, pack(nxt, now))
+            except BlockingIOError:
+                pass
+        nxt += period
+        if now >= nxt:                     # late past the next deadlines too: the next one ahead
+            nxt += ((now - nxt) // period + 1) * period
+        n += 1
+        if n % 1000 == 0 and os.getppid() != parent:
+            return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(int(sys.argv[1]), int(sys.argv[2])))
