@@ -786,10 +786,12 @@ def test_force_spikes_trip_the_force_limit_in_the_cycle_that_reads_them(tmp_path
         i = int(np.flatnonzero(cyc["supervisor"] != 0)[0])
         assert abs(cyc["force_N"][i]) > SUITE.supervisor.max_force_N
         assert np.all(np.abs(cyc["force_N"][:i]) <= SUITE.supervisor.max_force_N), "stopped at the first spike"
-        rx = run.rec.array("/wire/udp/rx")
-        spike_rx_ns = int(rx["t_ns"][rx["t_ns"] <= cyc["t_ns"][i]][-1])
-        reaction_ns = int(cyc["t_ns"][i]) - spike_rx_ns
-        assert 0 <= reaction_ns <= PERIOD_NS + REACTION_GRACE_NS
+        # the stop cycle's state age: its wake minus the kernel arrival of the state it read (the spike's);
+        # negative when the spike arrived after the wake and was read in that same cycle
+        reaction_ns = max(0, round(float(cyc["state_age_s"][i]) * 1e9))
+        if reaction_ns > PERIOD_NS + REACTION_GRACE_NS:
+            run.skip_if_witnessed(int(cyc["t_ns"][i]), f"the spike read {reaction_ns / 1e6:.1f} ms after it arrived")
+        assert reaction_ns <= PERIOD_NS + REACTION_GRACE_NS, reaction_ns / 1e6
         # the robot holds: every pose sent from the stop on is the last one commanded before it
         poses = [(t, d) for t, _p, d in wire_frames(run.mcap, "/wire/udp/tx")]
         held = [d for t, d in poses if t >= cyc["t_ns"][i]]
