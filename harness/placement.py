@@ -1,13 +1,17 @@
-"""Where the bench runs (issue 8.1): the control thread on a CPU of its own, every other bench thread
-elsewhere, and the CPUs' idle states held shallow (PM QoS) while the trials run.
+"""Where the bench runs (issue 8.1): the control thread pinned to a CPU, above every other bench thread in
+priority, and the CPUs' idle states held shallow (PM QoS) while the trials run.
 
-* :class:`CpuPlacement` pins the control thread to the last CPU of the harness's affinity and moves every
-  other thread of the bench's processes (the harness's own Zenoh and recorder threads, the emulators, the
-  world, the recorder's writer, the witness, the attempt judge) to the others, real-time ones included
-  (the emulators' threads, SCHED_FIFO unless ``--no-emulator-realtime``).  The witness's canaries are processes of
-  their own, pinned one per CPU on purpose, and not in the list.  Threads
-  a process starts later inherit the mask of the thread that starts them, so the harness places again at
-  every attempt.
+* :class:`CpuPlacement` pins the control thread (SCHED_FIFO 50) to the last CPU of the harness's affinity
+  and lets every other thread of the bench's processes (the harness's own Zenoh and recorder threads, the
+  emulators -- SCHED_FIFO 40 unless ``--no-emulator-realtime`` --, the world, the recorder's writer, the
+  witness, the attempt judge) run on every CPU: whenever the control thread is runnable it preempts them
+  on its CPU, and in its idle time (≈ 85 % of a 4 ms cycle) they use it.  ``isolate=True``
+  (``--isolate-control-cpu``) keeps them off its CPU instead; measured on 2 vCPUs (2026-12-22, stock
+  suite): the bench's threads then share one CPU and the worst one waits 17-21 ms per 100 ms on its run
+  queue (every attempt INVALID by the witness), against 3.4-6.2 ms shared, with the same loop wake error
+  (p99 0.2-20 µs).  The witness's canaries are processes of their own, pinned one per CPU on purpose, and
+  not in the list.  Threads a process starts later inherit the mask of the thread that starts them, so
+  the harness places again at every attempt.
 * :class:`PmQos` holds ``/dev/cpu_dma_latency`` at 0 µs for as long as it is open (what ``cyclictest``
   does): an idle vCPU then polls instead of entering an idle state whose exit delays the loop's wake-up
   (measured here: p99 ≈ 155 µs late without it, issue 8).
@@ -34,10 +38,13 @@ def threads_of(pid: int) -> list[int]:
 
 
 class CpuPlacement:
-    """The control thread alone on one CPU, the rest of the bench on the others (where there are >= 2)."""
+    """The control thread pinned to one CPU (where there are >= 2); the rest of the bench either on every
+    CPU (``isolate=False``, the default: the control thread's SCHED_FIFO priority, above the emulators',
+    keeps its CPU whenever it runs) or on the others only (``isolate=True``: a CPU of its own)."""
 
-    def __init__(self, cpus: Iterable[int] | None = None) -> None:
+    def __init__(self, cpus: Iterable[int] | None = None, isolate: bool = False) -> None:
         self.cpus = sorted(os.sched_getaffinity(0) if cpus is None else cpus)
+        self.isolate = isolate
 
     @property
     def possible(self) -> bool:
@@ -49,11 +56,12 @@ class CpuPlacement:
 
     @property
     def other_cpus(self) -> set[int]:
-        return set(self.cpus[:-1])
+        """Where the rest of the bench runs."""
+        return set(self.cpus[:-1]) if self.isolate else set(self.cpus)
 
     def place(self, control_tid: int, pids: Iterable[int]) -> str:
-        """Pin ``control_tid`` to the control CPU and every other (non-real-time) thread of ``pids`` to the
-        others; returns what was done."""
+        """Pin ``control_tid`` to the control CPU and every other thread of ``pids`` to :attr:`other_cpus`;
+        returns what was done."""
         if not self.possible:
             return f"not applied: {len(self.cpus)} CPU (the control thread needs one of its own)"
         moved = refused = 0
@@ -73,8 +81,8 @@ class CpuPlacement:
         except OSError as exc:
             return f"not applied: control thread not pinned ({exc.strerror or exc})"
         others = ",".join(str(c) for c in sorted(self.other_cpus))
-        return (f"control thread on cpu {self.control_cpu}; {moved} other bench threads on cpu {others}"
-                + (f" ({refused} refused)" if refused else ""))
+        return (f"control thread on cpu {self.control_cpu}{' alone' if self.isolate else ''}; "
+                f"{moved} other bench threads on cpu {others}" + (f" ({refused} refused)" if refused else ""))
 
     def release(self, pids: Iterable[int]) -> None:
         """Every thread of ``pids`` back on all the CPUs (the harness after the suite)."""

@@ -67,7 +67,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-figures", action="store_true",
                         help="write the report and JUnit without the PNG figures (2-3 s less per run)")
     parser.add_argument("--no-affinity", action="store_true",
-                        help="do not give the control thread a CPU of its own (the rest of the bench elsewhere)")
+                        help="do not pin the control thread to a CPU (every bench thread on every CPU)")
+    parser.add_argument("--isolate-control-cpu", action="store_true",
+                        help="the control thread's CPU runs nothing else of the bench (on 2 CPUs every other "
+                             "bench thread then shares one: measured, their run-queue waits make most attempts "
+                             "INVALID)")
     parser.add_argument("--no-pm-qos", action="store_true",
                         help="do not hold /dev/cpu_dma_latency at 0 us during the suite")
     parser.add_argument("--no-witness", action="store_true",
@@ -295,7 +299,7 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
     recorder = runtime = iiwa = crane = witness = judge = None
     outcomes = []
     realtime: dict[str, str] = {}
-    placement = None if args.no_affinity else CpuPlacement()
+    placement = None if args.no_affinity else CpuPlacement(isolate=args.isolate_control_cpu)
     pm_qos = PmQos()
 
     def bench_pids() -> list[int]:
