@@ -59,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="serve every recorded channel to the Foxglove app on ws://127.0.0.1:PORT (8765)")
     parser.add_argument("--no-emulator-realtime", dest="emulator_realtime", action="store_false",
                         help="do not run the emulators' threads under SCHED_FIFO (by default they do, below the "
-                             "control loop and on the other CPUs: the devices keep their timing ahead of the "
+                             "control loop: the devices keep their timing ahead of the "
                              "recorder and the witness; measured: state jitter p99 0.6 ms instead of 6 ms)")
     parser.add_argument("--attempts", type=int, default=DEFAULT_ATTEMPTS, metavar="N",
                         help="attempts per trial in all: an attempt whose bench conditions fail (INVALID) is run "

@@ -423,10 +423,12 @@ def test_udp_loss_stops_exactly_when_the_state_gap_exceeds_the_timeout(tmp_path,
         digests, counts = np.unique(udp_tx["digest"][sel], return_counts=True)
         distinct = digests[counts == 1]
         lost = ~np.isin(distinct, rec.array("/emulator/iiwa/wire_rx")["digest"])
-        assert len(distinct) > 0      # a stop early in the move to start leaves only a few
-        assert abs(lost.mean() - p) <= binomial_bound(p, len(distinct)), (lost.mean(), len(distinct))
-        run.marks.update(state_loss=float(dropped.mean()), n_states=len(tx), command_loss=float(lost.mean()),
-                         n_commands=len(distinct))
+        # a stop early in the first hold leaves few distinct poses, or none (the held pose repeats): the
+        # command direction's rate is judged on what there is (the bound widens with fewer samples)
+        if len(distinct):
+            assert abs(lost.mean() - p) <= binomial_bound(p, len(distinct)), (lost.mean(), len(distinct))
+        run.marks.update(state_loss=float(dropped.mean()), n_states=len(tx),
+                         command_loss=float(lost.mean()) if len(distinct) else None, n_commands=len(distinct))
 
         # the outcome follows from the drop pattern: >= 2 lost states in a row leave > 100 ms without one
         rx_t = dict(zip(rx["digest"].tolist(), rx["t_ns"].tolist()))
