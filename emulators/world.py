@@ -10,8 +10,10 @@ and CAN with the harness, and exchange set-points and measurements with this wor
 Time is the wall clock (CLOCK_MONOTONIC).  The loop wakes every ``wake_period_s`` (4 ms) and integrates
 the steps up to now; after a pause of this process (SIGSTOP, the host stealing the CPU) it integrates the
 elapsed time in the same fixed steps with the last inputs held — as the real world goes on while a link
-is silent — never one big step and never frozen.  Only a pause beyond ``max_catchup_s`` (a debugger)
-loses the older time.  A set-point carries the time its device received it and is applied after the
+is silent — never one big step and never frozen.  Before it integrates its own pause it drains the
+set-points the devices sent meanwhile (they come in through the Zenoh threads just after it resumes), so
+each one acts at its own time (:data:`PAUSE_DETECT_NS`).  Only a pause beyond ``max_catchup_s`` (a
+debugger) loses the older time.  A set-point carries the time its device received it and is applied after the
 device's dead time (the arm servo's 5 ms, the drive's), so the Zenoh hop and this loop's wake period
 (both shorter than the dead time) do not change the physics; a set-point that arrives later than that
 (its device was paused) is applied at the next step: to the world, a paused device is a link delay.
@@ -57,6 +59,13 @@ from rcbench.protocols.crane import AXES
 from rcbench.protocols.iiwa import HOME_POSE
 
 DEFAULT_CONFIG_PATH = Path(__file__).with_name("plant.toml")
+#: A wake this far behind the world's time is a pause of this process (SIGSTOP, the host): the set-points
+#: the devices sent meanwhile are still on their way in through the Zenoh threads, which resumed with it.
+PAUSE_DETECT_NS = 8_000_000          # two wake periods
+#: ... so the world drains them first: it looks again every DRAIN_POLL_NS until one look brings nothing
+#: new (at most DRAIN_MAX_NS), and only then integrates the pause -- each set-point at its own time.
+DRAIN_POLL_NS = 1_000_000
+DRAIN_MAX_NS = 10_000_000
 
 #: fault settings that have no meaning for the world (it has no wire and no sensor)
 _NOT_APPLICABLE_FAULTS = ("loss_pct", "delay_s", "jitter_s", "duplicate_pct", "force_noise_N",
@@ -252,6 +261,8 @@ class WorldEmulator(Emulator):
         self._arm_pending = _Delayed()
         self._drive_pending = _Delayed()
         self.t_ns: int | None = None          # the world's time: the end of the last step
+        self._drain_since_ns: int | None = None   # draining the inputs after a pause (since then)
+        self._drain_seen = 0                   # set-points received when the drain last looked
         self._next_telemetry_ns = 0
         self._last_force_ns: int | None = None
         self._align_requested = False          # (the first step aligns anyway)
@@ -266,6 +277,7 @@ class WorldEmulator(Emulator):
         self.rejected_controls = 0
         self.rejected_configs = 0
         self.catchup_gaps = 0                  # pauses longer than max_catchup_s (time lost)
+        self.pauses_drained = 0                # pauses whose inputs were drained before integrating them
         self.max_catchup_steps = 0             # the most steps one wake integrated
         self.divergences = 0
         self.arm_setpoints = 0
@@ -302,6 +314,8 @@ class WorldEmulator(Emulator):
         self._warn_ignored_faults(new)
 
     def next_deadline_ns(self, now_ns: int) -> int:
+        if self._drain_since_ns is not None:
+            return now_ns + DRAIN_POLL_NS
         if self.t_ns is None:
             return now_ns + self._wake_ns
         return max(self.t_ns + self._wake_ns, now_ns + self._step_ns // 2)
@@ -313,6 +327,8 @@ class WorldEmulator(Emulator):
         self._poll_setpoints()
         if self.t_ns is None:
             self.t_ns = self._next_telemetry_ns = now_ns - now_ns % self._step_ns
+        if self._draining(now_ns):
+            return
         self.advance_to(now_ns)
         self._publish_measurements()
         if self._pubs and self.t_ns != self._last_force_ns:    # (a wake with no step adds no sample)
@@ -320,6 +336,23 @@ class WorldEmulator(Emulator):
             # can be traced to its world sample (bench/_force_to_crane.py)
             self._last_force_ns = self.t_ns
             self._batches_by_name["force"].add(self.t_ns, CONTACT_FORCE.pack(self.t_ns, self.pendulum.force_N, 0.0, 0.0))
+
+    def _draining(self, now_ns: int) -> bool:
+        """True while the inputs sent during a pause of this process are still coming in (see
+        :data:`PAUSE_DETECT_NS`): integrating the pause before they are read would hold the old set-points
+        through it and then apply the new ones at once -- a physical step, where the devices saw none."""
+        received = self.arm_setpoints + self.drive_setpoints
+        if self._drain_since_ns is None:
+            if now_ns - self.t_ns < PAUSE_DETECT_NS:
+                return False
+            self._drain_since_ns, self._drain_seen = now_ns, received
+            self.pauses_drained += 1
+            return True
+        if received != self._drain_seen and now_ns - self._drain_since_ns < DRAIN_MAX_NS:
+            self._drain_seen = received
+            return True
+        self._drain_since_ns = None
+        return False
 
     def advance_to(self, now_ns: int) -> None:
         """Integrate the fixed steps up to ``now_ns`` (the last inputs held between set-points)."""
@@ -347,6 +380,7 @@ class WorldEmulator(Emulator):
             "bad_samples": self.bad_samples, "rejected_controls": self.rejected_controls,
             "rejected_configs": self.rejected_configs,
             "catchup_gaps": self.catchup_gaps, "max_catchup_steps": self.max_catchup_steps,
+            "pauses_drained": self.pauses_drained,
             "divergences": self.divergences,
             "ee_m": [round(float(v), 6) for v in servo.position_m],
             "trolley_m": round(self.drives.trolley.x_m, 6),

@@ -334,6 +334,16 @@ def wire_frames(path: Path, topic: str) -> list[tuple[int, int, bytes]]:
     return out
 
 
+def last_status(path: Path, emulator: str) -> dict:
+    """The last status JSON an emulator published (``/emulator/<name>/status``), with the plain mcap reader."""
+    last = None
+    with open(path, "rb") as f:
+        for _s, _c, m in make_reader(f).iter_messages(topics=[f"/emulator/{emulator}/status"]):
+            last = m.data
+    assert last is not None, f"no status of {emulator} in {path}"
+    return json.loads(last)
+
+
 def assert_no_data_lost(run: Run, truncated: bool = False) -> None:
     """The control records are contiguous from the first cycle on; the recorder dropped nothing."""
     rec = run.rec
@@ -873,8 +883,9 @@ PAUSE_PLAN = [(("iiwa",), 0.020), (("crane",), 0.020), (("world",), 0.020), (ALL
 
 def test_pausing_an_emulator_or_all_of_them_is_a_link_delay_never_a_step_or_a_device_fault(tmp_path):
     """SIGSTOP of each emulator process alone, then of all three at once, for 20 and then 50 ms, 0.45 s
-    apart, during the trial's motion.  The world integrates a pause in its fixed steps with the last
-    inputs held, a PLC drains its input before it judges its 30 ms watchdog, and a 50 ms pause of the
+    apart, during the trial's motion.  The world drains the set-points sent during its own pause, then
+    integrates the pause in its fixed steps, each set-point at its time and the last one held in between;
+    a PLC drains its input before it judges its 30 ms watchdog, and a 50 ms pause of the
     robot leaves at most 36 + 50 ms without a state (< 100 ms): no watchdog trip, no stop, and the
     controllers' criteria hold as without the pauses."""
     def pauses(proc: subprocess.Popen, slot: Slot, mcap: Path) -> dict:
@@ -908,11 +919,13 @@ def test_pausing_an_emulator_or_all_of_them_is_a_link_delay_never_a_step_or_a_de
         assert trial["complete"] and trial["stop_reason"] is None, (trial["stop_reason"], run.diagnostics())
         crit = run.criteria()
         failed = {n: crit[n]["measured"] for n in CONTROL_CRITERIA if crit[n]["passed"] is False}
-        if failed:
-            # known open (issue 8.2): measured 2026-12-18, a peak force of 34.7 N against 29.6 N under these
-            # pauses; whether that is the controllers' answer to a 50 ms link delay or the emulated world's
-            # is not yet known -- reported as an expected failure with its figures, never as a pass
-            pytest.xfail(f"issue 8.2 open: under the pauses the controllers' criteria failed: {failed}")
+        assert not failed, f"under the pauses the controllers' criteria failed: {failed}"
+        # the world drained the set-points sent during each of its own pauses before integrating it
+        world = last_status(run.mcap, "plant")
+        run.marks.update(peak_force_N=round(float(crit["peak_force_N"]["measured"]), 2),
+                         world={k: world.get(k) for k in ("pauses_drained", "late_arm_setpoints",
+                                                           "late_drive_setpoints", "max_catchup_steps")})
+        assert world["pauses_drained"] >= 4, "the world's four pauses (alone and with the others, 20 and 50 ms)"
 
     # a paused device is a link delay: its datagrams and frames arrive late and bunched
     run = run_checked(tmp_path, Slot(16, "pause"), check, *ONE_ATTEMPT, during=pauses,

@@ -80,6 +80,94 @@ def test_a_late_setpoint_applies_at_the_next_step_and_is_counted():
     assert world._arm_pending.late == 1
 
 
+class _Sample:
+    def __init__(self, data: bytes) -> None:
+        self.payload = self
+        self._data = data
+
+    def to_bytes(self) -> bytes:
+        return self._data
+
+
+class _Inbox:
+    """A subscriber's FIFO as the world reads it (``try_recv``), filled by the test."""
+
+    def __init__(self) -> None:
+        self.samples: list[_Sample] = []
+
+    def put(self, data: bytes) -> None:
+        self.samples.append(_Sample(data))
+
+    def try_recv(self):
+        return self.samples.pop(0) if self.samples else None
+
+
+class _Sink:
+    """A publisher / telemetry batch that keeps nothing."""
+
+    def put(self, data: bytes) -> None:
+        pass
+
+    def add(self, t_ns: int, data: bytes) -> None:
+        pass
+
+
+def wired_world() -> tuple[WorldEmulator, dict[str, _Inbox]]:
+    """An offline world whose inputs are test-filled inboxes (tick() runs as in the process)."""
+    world = offline_world()
+    inboxes = {k: _Inbox() for k in ("arm", "drive", "iiwa_config", "crane_config", "control")}
+    world._subs.update(inboxes)
+    world._pubs["measurement"] = _Sink()
+    world._batches_by_name.update({k: _Sink() for k in ("force", "truth", "ee", "trolley")})
+    return world, inboxes
+
+
+def _arm_setpoint(t_ns: int, x_m: float) -> bytes:
+    return ARM_SETPOINT.pack(t_ns, x_m, *HOME_POSE.position_m[1:], *HOME_POSE.abc_rad, 0)
+
+
+def test_after_its_own_pause_the_world_drains_the_setpoints_sent_meanwhile_before_integrating():
+    """The set-points a device sent while the world was stopped come in through the Zenoh threads just
+    after it resumes: integrated before they are read, the pause would hold the old target and then step
+    (measured before this rule: 4 late arm set-points and a 33 N force peak after a 20 ms pause)."""
+    world, inbox = wired_world()
+    reference, ref_inbox = wired_world()
+    t0 = world.t_ns
+    sent = [(t0 + k * 4_000_000, HOME_X + 0.0004 * k) for k in range(1, 6)]     # 0.1 m/s, every 4 ms
+    for t_ns, x_m in sent:                 # the reference world reads each one as it is sent
+        ref_inbox["arm"].put(_arm_setpoint(t_ns, x_m))
+        reference.tick(t_ns)
+    # the paused world wakes 20 ms late with nothing read yet; the set-points arrive 1 ms later
+    world.tick(t0 + 20_000_000)
+    assert world.t_ns == t0 and world.pauses_drained == 1, "nothing integrated before the inputs are drained"
+    assert world.next_deadline_ns(t0 + 20_000_000) == t0 + 21_000_000
+    for t_ns, x_m in sent:
+        inbox["arm"].put(_arm_setpoint(t_ns, x_m))
+    world.tick(t0 + 21_000_000)            # new set-points came: look once more
+    assert world.t_ns == t0
+    world.tick(t0 + 22_000_000)            # nothing new: integrate the whole pause, each set-point on time
+    reference.tick(t0 + 22_000_000)
+    assert world._arm_pending.late == 0 and world.arm_setpoints == 5
+    assert world.t_ns == reference.t_ns
+    assert world.arm.servo.position_m[0] == pytest.approx(reference.arm.servo.position_m[0], abs=1e-12)
+    assert world.pendulum.force_N == pytest.approx(reference.pendulum.force_N, abs=1e-9)
+
+
+def test_the_drain_after_a_pause_is_bounded_and_ordinary_wakes_do_not_drain():
+    world, inbox = wired_world()
+    t0 = world.t_ns
+    world.tick(t0 + 4_000_000)                              # an ordinary wake: integrated at once
+    assert world.t_ns == t0 + 4_000_000 and world.pauses_drained == 0
+    now = t0 + 40_000_000                                   # a 36 ms pause, then a stream that never ends
+    for k in range(12):
+        inbox["arm"].put(_arm_setpoint(now - 1_000_000, HOME_X))
+        world.tick(now + k * 1_000_000)
+        if world.t_ns != t0 + 4_000_000:
+            break
+    assert world.pauses_drained == 1 and k == 10, "at most 10 ms of draining, then the pause is integrated"
+    assert world.t_ns == now + 10_000_000
+
+
 # --- the process ------------------------------------------------------------------------------------
 
 def drain(sub, layout) -> list[tuple]:
