@@ -23,6 +23,15 @@ Run alone with ``pytest -m faults``.  Each test asserts the outcome the protocol
 * **CAN loss 2 %**: the PLC watchdog trips after 3 command periods (30 ms) without a valid command; the
   harness sends every 8 ms (floor(10 ms / 4 ms) = 2 cycles), so it takes 3 consecutive lost commands
   (32 ms): P ~ 1 % per run at 2 %.  Completes iff no 3-in-a-row loss; the measured loss matches.
+* **CAN delay + jitter** (5 ms + U(0, 5 ms), both directions): below the PLC's 30 ms watchdog and shorter
+  than the 8 ms between commands (no reordering): completes within the controllers' limits; the command
+  latency shows the delay (min >= 5 ms, p50 ~ 7.5 ms, max <= 10 ms), so the CAN latency criterion fails.
+* **CAN duplication 20 %**: a duplicate repeats its alive counter; the PLC rejects it as stale (counted,
+  nothing but duplicates), reports STALE_COUNTER in its next 20 ms status and the supervisor
+  stops on that crane fault.
+* **Freeze** (live, iiwa / crane): the application hangs with its process and liveliness token alive;
+  the supervisor stops on the stream's 100 ms timeout (STATE_LOST / CRANE_STATUS_LOST) within one control
+  period of it.
 * **CAN loss 30 % from the start**: the watchdog trips before the first trial; the supervisor stops the
   move to the start pose naming WATCHDOG (or, rarely, the status loss) and no trial is started.
 * **CAN link cut live** (100 %, both directions): the PLC latches its watchdog ~30 ms after the last
@@ -56,7 +65,7 @@ it was INVALID without it (tests/attempts.py).  Where the outcome is not the one
 first, a stop with no fault to explain it -- the test is inconclusive only if the witness measured
 interference in that attempt, and fails otherwise.
 
-Ports of these tests: Zenoh 17600-17790 (step 10), UDP 35000-35999, CAN multicast 43500-43599; benches flt-*.
+Ports of these tests: Zenoh 17600-17810 (step 10), UDP 35000-35999, CAN multicast 43500-43599; benches flt-*.
 """
 
 from __future__ import annotations
@@ -122,7 +131,7 @@ class Slot:
     name: str
 
     def __post_init__(self) -> None:
-        assert 0 <= self.index < 20, "Zenoh 17600-17790 in steps of 10"
+        assert 0 <= self.index < 22, "Zenoh 17600-17810 in steps of 10"
 
     @property
     def bench(self) -> str:
@@ -671,6 +680,108 @@ def test_can_link_cut_live_stops_on_the_lost_crane_status_and_the_plc_latches_it
 
     run = run_checked(tmp_path, Slot(7, "cancut"), check, *ONE_ATTEMPT, during=cut)
     print(f"CAN link cut: {run.marks}")
+
+
+def test_can_delay_and_jitter_complete_and_the_latency_measurement_shows_them(tmp_path):
+    """5 ms + U(0, 5 ms) on the CAN bus, both directions: below the PLC's 30 ms watchdog and the harness's
+    100 ms status timeout, and shorter than the 8 ms between commands (no reordering), so the trial
+    completes within the controllers' limits; the command latency the analysis measures shows the delay."""
+    delay_s, jitter_s = 0.005, 0.005
+
+    def check(run: Run) -> None:
+        assert_no_data_lost(run)
+        assert_completed_within_control_limits(run)
+        rec = run.rec
+        start, end, _ = run.segment()
+        can_tx, crane_rx = rec.array("/wire/can/tx"), rec.array("/emulator/crane/wire_rx")
+        lat = match_latency_ns(can_tx["t_ns"], can_tx["digest"], crane_rx["t_ns"], crane_rx["digest"], 100_000_000)
+        sel = (can_tx["ident"] == crane_proto.COMMAND_ID) & (can_tx["t_ns"] >= start) & (can_tx["t_ns"] <= end)
+        lat_ms = lat[sel & (lat >= 0)] / 1e6
+        assert len(lat_ms) > 0.95 * sel.sum() > 0.5 * TRIAL.trapezoid.duration_s / 0.008
+        q = np.percentile(lat_ms, [0, 25, 50, 75, 100])
+        assert q[0] >= delay_s * 1e3 - 0.05, q                   # uniform on [delay, delay + jitter] + loopback
+        assert abs(q[2] - (delay_s + jitter_s / 2) * 1e3) <= 0.5, q
+        assert q[4] <= (delay_s + jitter_s) * 1e3 + 1.0, q
+        crit = run.criteria()["can_latency_p99_ms"]
+        assert crit["passed"] is False and crit["measured"] >= (delay_s + 0.9 * jitter_s) * 1e3
+        assert last_status(run.mcap, "crane")["rx_stale"] == 0, "no frame arrived out of order"
+        run.marks.update(command_latency_ms=dict(zip(("min", "p25", "p50", "p75", "max"), np.round(q, 3).tolist())))
+
+    run = run_checked(tmp_path, Slot(17, "candelay"), check, "--emulator-arg", f"crane=--delay-s={delay_s}",
+                      "--emulator-arg", f"crane=--jitter-s={jitter_s}",
+                      explained=("can_latency_p99_ms", "force_to_crane_p99_ms"))    # both measured to the PLC
+    print(f"CAN delay {delay_s * 1e3:g} ms + jitter {jitter_s * 1e3:g} ms: {run.marks}")
+
+
+def test_can_duplication_is_rejected_by_the_alive_counter_and_the_supervisor_stops_on_it(tmp_path):
+    """A duplicated command repeats its alive counter: the PLC rejects it as stale (counted), reports
+    STALE_COUNTER in its next status, and the supervisor stops on that crane fault -- a bus that repeats
+    frames is a fault of the installation, not something to ride out."""
+    p = 0.20
+
+    def check(run: Run) -> None:
+        run.assert_stop_exit()
+        assert_no_data_lost(run)
+        stops = run.stops()      # the trial's, then the moves back to the start (the bus still repeats)
+        assert len(stops) >= 1 and np.all(stops["supervisor"] == StopCode.CRANE_FAULT), stops["supervisor"]
+        assert "STALE_COUNTER" in run.trial(valid=False)["stop_reason"]
+        rec = run.rec
+        can_tx, crane_rx = rec.array("/wire/can/tx"), rec.array("/emulator/crane/wire_rx")
+        rx = crane_rx[crane_rx["ident"] == crane_proto.COMMAND_ID]
+        stale = rx["verdict"] == crane_proto.WireVerdict.STALE
+        assert stale.any() and np.all(rx["verdict"][~stale] == crane_proto.WireVerdict.VALID)
+        i = np.flatnonzero(stale)
+        assert i.min() > 0 and np.all(rx["digest"][i] == rx["digest"][i - 1]), "each stale frame repeats the one before"
+        sent = int(((can_tx["ident"] == crane_proto.COMMAND_ID) & (can_tx["t_ns"] <= rx["t_ns"][-1])).sum())
+        assert (~stale).sum() == sent, "every original accepted"
+        dup = float(stale.sum() / sent)
+        assert abs(dup - p) <= binomial_bound(p, sent), (dup, sent)
+        assert 0 < last_status(run.mcap, "crane")["rx_stale"] <= stale.sum()
+        # the stop comes with the first status that reports a rejection (every 20 ms)
+        first_dup_ns = int(rx["t_ns"][i[0]])
+        assert 0 < int(stops["t_ns"][0]) - first_dup_ns <= STATUS_PERIOD_NS + PERIOD_NS + REACTION_GRACE_NS + 5_000_000
+        run.marks["stop_to_crane_disabled_ms"] = round(assert_crane_zeroed_then_disabled(run, int(stops["t_ns"][0])), 1)
+        run.marks.update(duplicates=round(dup, 3), n_commands=sent, stops=len(stops),
+                         dup_to_stop_ms=round((int(stops["t_ns"][0]) - first_dup_ns) / 1e6, 1))
+
+    run = run_checked(tmp_path, Slot(18, "candup"), check, *ONE_ATTEMPT,
+                      "--emulator-arg", f"crane=--duplicate-pct={p * 100:g}")
+    print(f"CAN duplication {p * 100:g} %: {run.marks}")
+
+
+@pytest.mark.parametrize("emulator, slot_index, code, reason", [
+    ("iiwa", 19, StopCode.STATE_LOST, "no robot state for 25 periods (limit 100 ms"),
+    ("crane", 20, StopCode.CRANE_STATUS_LOST, "no crane status within 100 ms"),
+])
+def test_a_frozen_device_alive_but_silent_is_stopped_on_its_timeout(tmp_path, emulator, slot_index, code, reason):
+    """``freeze`` live: the application hangs with its process (and liveliness token) alive -- only the
+    stream's timeout can tell, and the supervisor stops within one control period of it."""
+    def freeze(proc, slot, mcap):
+        time.sleep(0.5)
+        return {"fault_ns": live_fault(slot, emulator, "freeze=true")}
+
+    def check(run: Run) -> None:
+        run.assert_stop_exit()
+        assert_no_data_lost(run)
+        stops = run.stops()
+        stop_ns = int(stops["t_ns"][0]) if len(stops) else 0
+        if not (len(stops) == 1 and stops["supervisor"][0] == code) and len(stops):
+            run.skip_if_witnessed(stop_ns, f"stop {StopCode(int(stops['supervisor'][0])).name} first")
+        assert len(stops) == 1 and stops["supervisor"][0] == code
+        assert reason in run.trial(valid=False)["stop_reason"]
+        if emulator == "iiwa":
+            silence_ns = round(float(stops["state_age_s"][0]) * 1e9)      # the loop's own stamp comparison
+        else:
+            silence_ns = stop_ns - max(t for t, _ in _status_frames(run) if t < stop_ns)
+        if silence_ns > 100_000_000 + PERIOD_NS + REACTION_GRACE_NS:
+            run.skip_if_witnessed(stop_ns, f"a stop {silence_ns / 1e6:.0f} ms after the last message")
+        assert 100_000_000 - PERIOD_NS < silence_ns <= 100_000_000 + PERIOD_NS + REACTION_GRACE_NS, silence_ns / 1e6
+        run.marks["stop_to_crane_disabled_ms"] = round(assert_crane_zeroed_then_disabled(run, stop_ns), 1)
+        run.marks.update(silence_ms=round(silence_ns / 1e6, 1),
+                         fault_to_stop_ms=round((stop_ns - run.marks["fault_ns"]) / 1e6, 1))
+
+    run = run_checked(tmp_path, Slot(slot_index, f"freeze-{emulator}"), check, *ONE_ATTEMPT, during=freeze)
+    print(f"{emulator} frozen: {run.marks}")
 
 
 def test_crane_estop_live_stops_on_the_crane_fault_and_the_crane_is_zeroed_then_disabled(tmp_path):
