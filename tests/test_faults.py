@@ -49,8 +49,8 @@ Run alone with ``pytest -m faults``.  Each test asserts the outcome the protocol
   the supervisor stops in that very cycle, the robot holds its pose, the crane is zeroed then disabled.
 * **Crane e-stop** (live): the status reports ESTOP within one status period (20 ms); the supervisor stops
   on CRANE_FAULT naming ESTOP; crane commanded to zero, then disabled.
-* **Emulator killed** (SIGKILL, iiwa / crane): stopped within 0.5 s of the kill, naming the emulator's
-  liveliness or the lost state / status stream.
+* **Emulator killed** (SIGKILL, iiwa / crane): stopped within the stream's 100 ms timeout + one control
+  period of the kill, naming the emulator's liveliness or the lost state / status stream.
 * **Recorder writer killed** (SIGKILL): the control loop does not depend on it, so the trial completes;
   the file lacks its summary but is readable up to its last flush (<= 1 s before the kill, design.md §7).
 
@@ -941,7 +941,12 @@ def test_force_spikes_trip_the_force_limit_in_the_cycle_that_reads_them(tmp_path
     ("iiwa", 12, ("iiwa lost liveliness", "no robot state")),
     ("crane", 13, ("crane lost liveliness", "no crane status")),
 ])
-def test_emulator_killed_mid_trial_stops_it_within_half_a_second(tmp_path, emulator, slot_index, reasons):
+def test_emulator_killed_mid_trial_is_stopped_within_its_stream_timeout(tmp_path, emulator, slot_index, reasons):
+    """SIGKILL of a device emulator: its liveliness token goes with its Zenoh session (polled every 10
+    cycles) and its stream stops (100 ms timeout, the last message came before the kill): whichever comes
+    first, the stop is within 100 ms + one control period of the kill."""
+    bound_ns = max(STATE_TIMEOUT_NS, CRANE_STATUS_TIMEOUT_NS) + PERIOD_NS + REACTION_GRACE_NS
+
     def check(run: Run) -> None:
         run.assert_stop_exit()
         assert_no_data_lost(run)
@@ -950,7 +955,9 @@ def test_emulator_killed_mid_trial_stops_it_within_half_a_second(tmp_path, emula
         reason = run.trial(valid=False)["stop_reason"] or ""
         assert any(r in reason for r in reasons), reason
         stop_after_ns = int(stops["t_ns"][0]) - run.marks["kill_ns"]
-        assert 0 < stop_after_ns < 500_000_000, stop_after_ns / 1e6
+        if stop_after_ns > bound_ns:
+            run.skip_if_witnessed(int(stops["t_ns"][0]), f"a stop {stop_after_ns / 1e6:.0f} ms after the kill")
+        assert 0 < stop_after_ns <= bound_ns, stop_after_ns / 1e6
         run.marks["stop_to_crane_disabled_ms"] = round(assert_crane_zeroed_then_disabled(run, int(stops["t_ns"][0])), 1)
         run.marks.update(kill_to_stop_ms=round(stop_after_ns / 1e6, 1), reason=reason)
 
