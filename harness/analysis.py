@@ -930,14 +930,17 @@ def _attempt_json(path: str, trial: str, attempt: int) -> str:
                        "invalid_reasons": r.invalid_reasons, "failures": [c.verdict_text() for c in r.failures()]})
 
 
+JUDGE_NICE = 5
+
+
 def _serve() -> int:
     """``--serve``: judge attempts asked on stdin (``FILE<TAB>TRIAL<TAB>N`` per line), one JSON line each on
-    stdout.  ``rcbench trials`` starts it before the suite, at SCHED_IDLE: nothing is started mid-run and
-    the judging never competes with the bench."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-    except (OSError, AttributeError):
-        os.nice(19)
+    stdout.  ``rcbench trials`` starts it before the suite (nothing is started mid-run).  It runs at nice
+    :data:`JUDGE_NICE`: below the recorder and the witness, which observe the hold it judges in, and far
+    below the control loop and the emulators (SCHED_FIFO) -- but never SCHED_IDLE: beside two busy loops a
+    SCHED_IDLE judge never ran (measured 2026-12-22: no answer in the 60 s, then 3.95 s for it to exit,
+    during which the PLC's watchdog tripped)."""
+    os.nice(JUDGE_NICE)
     for line in sys.stdin:
         path, trial, attempt = line.rstrip("\n").split("\t")
         print(_attempt_json(path, trial, int(attempt)), flush=True)

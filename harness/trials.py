@@ -492,10 +492,13 @@ class AttemptJudge:
     analysis as the final verdict, nothing forked from the real-time process mid-run."""
 
     def __init__(self) -> None:
+        self._abandoned: list = []          # killed mid-suite, not yet reaped
         self._start()
 
     def _start(self) -> None:
         import subprocess
+
+        self._abandoned = [p for p in self._abandoned if p.poll() is None]      # (poll reaps the dead)
 
         self.proc = subprocess.Popen([sys.executable, "-m", "rcbench.harness.analysis", "--serve"],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
@@ -504,33 +507,43 @@ class AttemptJudge:
         """(status, why); ("unknown", why) if it could not be judged."""
         import select
 
-        if self.proc.poll() is not None:
-            self._start()          # closed after a stop while judging (or it ended): a new one
+        if self.proc.stdin.closed or self.proc.poll() is not None:
+            self._start()          # abandoned after a stop or a timeout while judging (or it ended): a new one
         try:
             self.proc.stdin.write(f"{mcap}\t{trial}\t{attempt}\n")
             self.proc.stdin.flush()
-        except (BrokenPipeError, OSError) as exc:
-            self.close()
+        except (BrokenPipeError, OSError, ValueError) as exc:     # (ValueError: its pipe closed)
+            self.abandon()
             return "unknown", f"the judge could not be asked: {exc}"
         answered = lambda: bool(select.select([self.proc.stdout], [], [], 0)[0])   # noqa: E731
         hold = runtime.hold(ATTEMPT_JUDGE_TIMEOUT_S, f"judging {trial} attempt {attempt}", until=answered)
         if not answered():
-            self.close()
+            self.abandon()
             return "unknown", f"stopped while judging: {hold.reason}" if not hold.completed else "no answer in time"
         body = json.loads(self.proc.stdout.readline() or '{"error": "the judge ended"}')
         if "error" in body:
             return "unknown", f"the attempt could not be judged: {body['error']}"
         return body["status"], "; ".join(body["invalid_reasons"] or body["failures"])
 
-    def close(self) -> None:
+    def abandon(self) -> None:
+        """Kill the judge without waiting for it: mid-suite the control thread must be back in its loop
+        within a PLC watchdog period, and a process's exit takes as long as its scheduler gives it.
+        Reaped by :meth:`close` (or when the next one is started)."""
         if self.proc.poll() is None:
             self.proc.kill()
-        self.proc.wait()
         for stream in (self.proc.stdin, self.proc.stdout):
             try:
                 stream.close()
             except (BrokenPipeError, OSError):
                 pass
+        self._abandoned.append(self.proc)
+
+    def close(self) -> None:
+        """At the end of the suite: the judge (and every abandoned one) killed and reaped."""
+        self.abandon()
+        for proc in self._abandoned:
+            proc.wait()
+        self._abandoned.clear()
 
 
 def report(out: Path, console, wall_s: float, trial_time_s: float, realtime: dict, interrupted: bool,

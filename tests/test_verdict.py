@@ -10,6 +10,7 @@ test's.  The analysis then judges the file exactly as ``rcbench trials`` and ``r
 from __future__ import annotations
 
 import json
+import signal
 import time
 from pathlib import Path
 
@@ -304,6 +305,45 @@ def test_the_attempt_judge_starts_again_after_it_was_closed(tmp_path):
         assert status == "unknown" and "could not be judged" in why and "missing.mcap" in why
     finally:
         judge.close()
+
+
+def test_a_judge_that_does_not_answer_in_time_is_abandoned_without_waiting_and_replaced(tmp_path):
+    """The control thread must be back in its loop within a PLC watchdog period: a judge that did not answer
+    is killed, not waited for (a starved judge took 3.95 s to exit and the PLC's watchdog tripped); the next
+    judging starts a new one, at the judge's nice level (never SCHED_IDLE)."""
+    import os
+    import time as _time
+    from types import SimpleNamespace
+
+    from rcbench.harness.analysis import JUDGE_NICE
+    from rcbench.harness.trials import AttemptJudge
+
+    class TimedOut:                      # the hold ran out at once: no answer yet
+        def hold(self, duration_s, name, until):
+            return SimpleNamespace(completed=True, reason="")
+
+    class Holding:
+        def hold(self, duration_s, name, until):
+            deadline = _time.monotonic() + 30
+            while not until() and _time.monotonic() < deadline:
+                _time.sleep(0.01)
+            return SimpleNamespace(completed=True, reason="")
+
+    judge = AttemptJudge()
+    try:
+        first = judge.proc
+        os.kill(first.pid, signal.SIGSTOP)          # a judge that cannot run (it cannot even die)
+        t0 = _time.monotonic()
+        status, why = judge.judge(TimedOut(), tmp_path / "missing.mcap", "A", 1)
+        assert _time.monotonic() - t0 < 0.5 and (status, why) == ("unknown", "no answer in time")
+        status, why = judge.judge(Holding(), tmp_path / "missing.mcap", "A", 1)
+        assert judge.proc is not first and status == "unknown" and "missing.mcap" in why
+        assert os.getpriority(os.PRIO_PROCESS, judge.proc.pid) == JUDGE_NICE
+        assert os.sched_getscheduler(judge.proc.pid) == os.SCHED_OTHER
+        os.kill(first.pid, signal.SIGCONT)          # now it can die; close() reaps it
+    finally:
+        judge.close()
+    assert first.poll() is not None and judge.proc.poll() is not None
 
 
 def test_an_attempt_stopped_while_being_judged_is_judged_again_and_keeps_its_re_run(tmp_path):
