@@ -404,6 +404,27 @@ def trial_cycles(run: Run) -> np.ndarray:
     return cyc[sel]
 
 
+def latencies_in_trial_ms(run: Run, tx_topic: str, rx_topic: str,
+                          keep: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, int]:
+    """One-way latencies (ms) of the sends in the trial that ``keep(tx)`` selects, matched by digest to the
+    receiver's log (unmatched ones left out), and how many sends were selected."""
+    start, end, _ = run.segment()
+    tx, rx = run.rec.array(tx_topic), run.rec.array(rx_topic)
+    lat = match_latency_ns(tx["t_ns"], tx["digest"], rx["t_ns"], rx["digest"], 100_000_000)
+    sel = keep(tx) & (tx["t_ns"] >= start) & (tx["t_ns"] <= end)
+    return lat[sel & (lat >= 0)] / 1e6, int(sel.sum())
+
+
+def assert_uniform_delay_ms(lat_ms: np.ndarray, delay_s: float, jitter_s: float, p50_tol_ms: float) -> np.ndarray:
+    """Latencies uniform on [delay, delay + jitter] plus the loopback's ~0.05 ms; returns the min, p25,
+    p50, p75 and max (ms)."""
+    q = np.percentile(lat_ms, [0, 25, 50, 75, 100])
+    assert q[0] >= delay_s * 1e3 - 0.05, q
+    assert abs(q[2] - (delay_s + jitter_s / 2) * 1e3) <= p50_tol_ms, q
+    assert q[4] <= (delay_s + jitter_s) * 1e3 + 1.0, q
+    return q
+
+
 def assert_completed_within_control_limits(run: Run, exclude: tuple[str, ...] = ()) -> None:
     trial = run.trial()
     assert trial["complete"] and trial["stop_reason"] is None, (trial["stop_reason"], run.diagnostics())
@@ -515,24 +536,18 @@ def test_udp_loss_stops_exactly_when_the_state_gap_exceeds_the_timeout(tmp_path,
 def test_udp_delay_and_jitter_complete_and_the_latency_measurement_shows_them(tmp_path):
     delay_s, jitter_s = 0.005, 0.005
 
+    def distinct(tx: np.ndarray) -> np.ndarray:          # a held pose repeats its payload
+        digests, counts = np.unique(tx["digest"], return_counts=True)
+        return np.isin(tx["digest"], digests[counts == 1])
+
     def check(run: Run) -> None:
         assert_no_data_lost(run)
         assert_completed_within_control_limits(run)
         rec = run.rec
-        start, end, _ = run.segment()
-        udp_tx, iiwa_rx = rec.array("/wire/udp/tx"), rec.array("/emulator/iiwa/wire_rx")
-        lat = match_latency_ns(udp_tx["t_ns"], udp_tx["digest"], iiwa_rx["t_ns"], iiwa_rx["digest"], 100_000_000)
-        in_trial = (udp_tx["t_ns"] >= start) & (udp_tx["t_ns"] <= end)
-        digests, counts = np.unique(udp_tx["digest"], return_counts=True)
-        distinct = np.isin(udp_tx["digest"], digests[counts == 1])     # a held pose repeats its payload
-        lat_ms = lat[in_trial & distinct & (lat >= 0)] / 1e6
-        assert len(lat_ms) > 0.95 * (in_trial & distinct).sum() > 0.5 * TRIAL.trapezoid.duration_s / COMMAND_PERIOD_S
-        q = np.percentile(lat_ms, [0, 25, 50, 75, 100])
-        # uniform on [delay, delay + jitter] plus the loopback's ~0.05 ms
-        assert q[0] >= delay_s * 1e3 - 0.05, q
-        assert abs(q[2] - (delay_s + jitter_s / 2) * 1e3) <= 0.4, q
+        lat_ms, n = latencies_in_trial_ms(run, "/wire/udp/tx", "/emulator/iiwa/wire_rx", distinct)
+        assert len(lat_ms) > 0.95 * n > 0.5 * TRIAL.trapezoid.duration_s / COMMAND_PERIOD_S
+        q = assert_uniform_delay_ms(lat_ms, delay_s, jitter_s, p50_tol_ms=0.4)
         assert abs(q[1] - (delay_s + jitter_s / 4) * 1e3) <= 0.4 and abs(q[3] - (delay_s + 0.75 * jitter_s) * 1e3) <= 0.4, q
-        assert q[4] <= (delay_s + jitter_s) * 1e3 + 1.0, q
         crit = run.criteria()["udp_latency_p99_ms"]
         assert crit["passed"] is False and crit["measured"] >= (delay_s + 0.9 * jitter_s) * 1e3
         # the state direction too: emulator send stamp -> harness kernel receive stamp
@@ -691,17 +706,10 @@ def test_can_delay_and_jitter_complete_and_the_latency_measurement_shows_them(tm
     def check(run: Run) -> None:
         assert_no_data_lost(run)
         assert_completed_within_control_limits(run)
-        rec = run.rec
-        start, end, _ = run.segment()
-        can_tx, crane_rx = rec.array("/wire/can/tx"), rec.array("/emulator/crane/wire_rx")
-        lat = match_latency_ns(can_tx["t_ns"], can_tx["digest"], crane_rx["t_ns"], crane_rx["digest"], 100_000_000)
-        sel = (can_tx["ident"] == crane_proto.COMMAND_ID) & (can_tx["t_ns"] >= start) & (can_tx["t_ns"] <= end)
-        lat_ms = lat[sel & (lat >= 0)] / 1e6
-        assert len(lat_ms) > 0.95 * sel.sum() > 0.5 * TRIAL.trapezoid.duration_s / 0.008
-        q = np.percentile(lat_ms, [0, 25, 50, 75, 100])
-        assert q[0] >= delay_s * 1e3 - 0.05, q                   # uniform on [delay, delay + jitter] + loopback
-        assert abs(q[2] - (delay_s + jitter_s / 2) * 1e3) <= 0.5, q
-        assert q[4] <= (delay_s + jitter_s) * 1e3 + 1.0, q
+        lat_ms, n = latencies_in_trial_ms(run, "/wire/can/tx", "/emulator/crane/wire_rx",
+                                          lambda tx: tx["ident"] == crane_proto.COMMAND_ID)
+        assert len(lat_ms) > 0.95 * n > 0.5 * TRIAL.trapezoid.duration_s / 0.008      # a command every 8 ms
+        q = assert_uniform_delay_ms(lat_ms, delay_s, jitter_s, p50_tol_ms=0.5)
         crit = run.criteria()["can_latency_p99_ms"]
         assert crit["passed"] is False and crit["measured"] >= (delay_s + 0.9 * jitter_s) * 1e3
         assert last_status(run.mcap, "crane")["rx_stale"] == 0, "no frame arrived out of order"

@@ -13,6 +13,7 @@ import json
 import signal
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -283,20 +284,20 @@ def test_every_criterion_has_a_kind_and_the_short_suite_judges_the_shipped_limit
     assert SUITE.analysis == shipped.analysis and SUITE.supervisor == shipped.supervisor
 
 
+class Holding:
+    """A runtime whose robot holds until the judge answers (or 30 s)."""
+
+    def hold(self, duration_s, name, until):
+        deadline = time.monotonic() + 30
+        while not until() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        return SimpleNamespace(completed=True, reason="")
+
+
 def test_the_attempt_judge_starts_again_after_it_was_closed(tmp_path):
     """A stop while judging closes the judge; the next attempt's judging starts a new one instead of
     writing into the closed pipe (which ended a whole suite with a BrokenPipeError)."""
-    import time as _time
-    from types import SimpleNamespace
-
     from rcbench.harness.trials import AttemptJudge
-
-    class Holding:                       # the robot holds until the judge answers (here: at once)
-        def hold(self, duration_s, name, until):
-            deadline = _time.monotonic() + 30
-            while not until() and _time.monotonic() < deadline:
-                _time.sleep(0.01)
-            return SimpleNamespace(completed=True, reason="")
 
     judge = AttemptJudge()
     try:
@@ -312,8 +313,6 @@ def test_a_judge_that_does_not_answer_in_time_is_abandoned_without_waiting_and_r
     is killed, not waited for (a starved judge took 3.95 s to exit and the PLC's watchdog tripped); the next
     judging starts a new one, at the judge's nice level (never SCHED_IDLE)."""
     import os
-    import time as _time
-    from types import SimpleNamespace
 
     from rcbench.harness.analysis import JUDGE_NICE
     from rcbench.harness.trials import AttemptJudge
@@ -322,20 +321,13 @@ def test_a_judge_that_does_not_answer_in_time_is_abandoned_without_waiting_and_r
         def hold(self, duration_s, name, until):
             return SimpleNamespace(completed=True, reason="")
 
-    class Holding:
-        def hold(self, duration_s, name, until):
-            deadline = _time.monotonic() + 30
-            while not until() and _time.monotonic() < deadline:
-                _time.sleep(0.01)
-            return SimpleNamespace(completed=True, reason="")
-
     judge = AttemptJudge()
     try:
         first = judge.proc
         os.kill(first.pid, signal.SIGSTOP)          # a judge that cannot run (it cannot even die)
-        t0 = _time.monotonic()
+        t0 = time.monotonic()
         status, why = judge.judge(TimedOut(), tmp_path / "missing.mcap", "A", 1)
-        assert _time.monotonic() - t0 < 0.5 and (status, why) == ("unknown", "no answer in time")
+        assert time.monotonic() - t0 < 0.5 and (status, why) == ("unknown", "no answer in time")
         status, why = judge.judge(Holding(), tmp_path / "missing.mcap", "A", 1)
         assert judge.proc is not first and status == "unknown" and "missing.mcap" in why
         assert os.getpriority(os.PRIO_PROCESS, judge.proc.pid) == JUDGE_NICE
@@ -349,8 +341,6 @@ def test_a_judge_that_does_not_answer_in_time_is_abandoned_without_waiting_and_r
 def test_an_attempt_stopped_while_being_judged_is_judged_again_and_keeps_its_re_run(tmp_path):
     """A supervisor stop in the hold while the judge reads the recording left the attempt "unknown", and an
     invalid attempt then got no re-run (exit 3 where a valid attempt was still possible)."""
-    from types import SimpleNamespace
-
     from rcbench.harness.trials import run_attempts
 
     done = SimpleNamespace(completed=True, reason="")
