@@ -2,7 +2,8 @@
 
 An attempt whose bench conditions failed is INVALID and the harness runs the trial again (up to three
 attempts).  A test accepts an INVALID attempt only where the bench witness measured interference (steal,
-run-queue wait of a bench process, late canaries); it then asserts its claim on the valid attempt that
+run-queue wait of a bench process, late canaries) or the loop itself woke late from its sleeps (see
+:data:`WITNESS_CRITERIA`); it then asserts its claim on the valid attempt that
 decided the trial.  No valid attempt at all is no evidence for the claim either way: the test is
 *inconclusive* and skips, naming the witness's figures (``pytest -ra`` lists them) -- the same rule as
 the main job's exit 3.  It still fails if any attempt was INVALID without the witness's evidence.
@@ -12,7 +13,11 @@ from __future__ import annotations
 
 import pytest
 
-WITNESS_CRITERIA = ("witness_steal_ms", "witness_runqueue_ms", "witness_canary_ms")
+#: The bench conditions whose failure is the platform's by construction: the witness's three figures, and
+#: the loop's own wake error -- a sleeping thread woken late (measured 2026-12-22: two consecutive fault
+#: runs at p99 53 µs, every other run that hour 0.2 µs, no steal tick, no late canary); nothing the
+#: controllers compute can delay the wake-up of a thread that is asleep.
+WITNESS_CRITERIA = ("witness_steal_ms", "witness_runqueue_ms", "witness_canary_ms", "wake_error_p99_ms")
 
 
 def attempts(result: dict, trial: str) -> list[dict]:
