@@ -331,14 +331,9 @@ def run_emulator_phase(profile: str, seconds: float, base_port: int, realtime: b
             _drain(sub, blobs[name])
         late_wakeups = scheduler.late_wakeups
     finally:
-        for proc in (peer, tap):
-            if proc is not None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(timeout=5)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+        from rcbench.emulators.launcher import stop_processes
+
+        stop_processes((peer, tap))
         for c in (iiwa, crane):
             if c is not None:
                 c.close()

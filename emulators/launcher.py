@@ -59,6 +59,23 @@ def _die_with_parent() -> None:   # pragma: no cover - runs in the child between
         pass
 
 
+def stop_processes(procs: Iterable[subprocess.Popen | None], timeout_s: float = 5.0,
+                   signum: int = signal.SIGTERM) -> None:
+    """Ask every running process to stop (``signum``) and reap it; SIGKILL those still running after
+    ``timeout_s`` (one deadline for all).  ``None`` entries are skipped."""
+    procs = [p for p in procs if p is not None]
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signum)
+    deadline = time.monotonic() + timeout_s
+    for proc in procs:
+        try:
+            proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 class EmulatorSet:
     """A set of emulator processes on one bench.
 
@@ -206,14 +223,7 @@ class EmulatorSet:
 
     def stop(self, timeout_s: float = 5.0, signum: int = signal.SIGTERM) -> dict[str, int | None]:
         """Ask every emulator to stop (``signum``), SIGKILL those still running after ``timeout_s``."""
-        self.send_signal(signum)
-        deadline = time.monotonic() + timeout_s
-        for proc in self.processes.values():
-            try:
-                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_processes(self.processes.values(), timeout_s, signum)
         codes = self.exit_codes()
         for log in self._logs.values():
             log.close()

@@ -24,7 +24,6 @@ from __future__ import annotations
 import json
 import math
 import random
-import signal
 import socket
 import struct
 import subprocess
@@ -48,6 +47,7 @@ from rcbench.protocols import iiwa as iiwa_proto
 from rcbench.protocols.backplane import EE_POSITION, TROLLEY_POSITION, WIRE_EVENT, BackplaneConfig, open_session
 from rcbench.protocols.crane import CraneState, FaultBits, LimitBits, WireVerdict
 from rcbench.protocols.iiwa import HOME_POSE, CartesianPose, CommandVerdict, IiwaState
+from rcbench.emulators.launcher import stop_processes
 
 GROUP = "239.74.163.2"
 HOME_P = np.array(HOME_POSE.position_m)
@@ -142,14 +142,7 @@ def spawn():
         return proc
 
     yield start
-    for proc in procs:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+    stop_processes(procs)
 
 
 @pytest.fixture

@@ -6,7 +6,6 @@ from __future__ import annotations
 import bisect
 import itertools
 import math
-import signal
 import statistics
 import struct
 import subprocess
@@ -22,6 +21,7 @@ from rcbench.harness.crane_client import AxisMapping, CraneClient, SentFrame
 from rcbench.protocols import crane as proto
 from rcbench.protocols.backplane import WIRE_EVENT, BackplaneConfig, open_session, payload_digest
 from rcbench.protocols.crane import CraneState, FaultBits, LimitBits, RatedSpeeds, WireVerdict
+from rcbench.emulators.launcher import stop_processes
 
 _channels = itertools.count()
 
@@ -211,12 +211,7 @@ def test_client_drives_the_emulator_and_measures_latency():
         client.close()
         sub.undeclare()
         session.close()
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_processes([proc])
 
 
 @pytest.mark.parametrize("mapping, refs", [

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import socket
 import struct
 import subprocess
@@ -27,6 +26,7 @@ from rcbench.emulators.faults import FaultSettings
 from rcbench.protocols import crane as proto
 from rcbench.protocols.backplane import TROLLEY_POSITION, WIRE_EVENT, BackplaneConfig, open_session, payload_digest
 from rcbench.protocols.crane import CraneState, FaultBits, LimitBits, WireVerdict
+from rcbench.emulators.launcher import stop_processes
 
 
 
@@ -515,14 +515,7 @@ class LiveCrane:
         return [proto.CRANE_TRUTH.unpack(s) for s in self.taken("truth")]
 
     def close(self) -> None:
-        for proc in (self.proc, self.world):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(timeout=5)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+        stop_processes((self.proc, self.world))
         for sub in self._subs:
             sub.undeclare()
         self.session.close()

@@ -19,6 +19,7 @@ from rcbench.protocols.backplane import (
     open_session, split_world_measurement,
 )
 from rcbench.protocols.iiwa import HOME_POSE
+from rcbench.emulators.launcher import stop_processes
 
 HOME_X = HOME_POSE.position_m[0]
 
@@ -225,13 +226,7 @@ class PlantProcess:
         return split_world_measurement(WORLD_MEASUREMENT.unpack(sample.payload.to_bytes()))
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        stop_processes([self.proc])
         self.session.close()
         self._stderr.close()
 
