@@ -7,7 +7,7 @@ consecutive samples it reports per process: the mean CPU share (100 % = one core
 wait per second of wall time (mean and worst one-second window), and the CPU of its threads grouped by
 name (the Python main thread vs. Zenoh's runtime threads), so a figure says where the CPU goes.
 
-Command line (like ``../shared/tools/bench-load.py``, plus the worst second and the thread groups)::
+Command line (per process, plus the worst second and the thread groups)::
 
     .venv/bin/python bench/_procload.py [--start 8] [--window 20] -- .venv/bin/rcbench trials
 """

@@ -218,7 +218,8 @@ def _wire_events(blobs: list[bytes]) -> np.ndarray:
 
     if not blobs:
         return np.zeros(0, WIRE_EVENT.numpy_dtype())
-    ok = [b for b in blobs if len(b) == WIRE_EVENT.size]
+    # the emulators batch their wire telemetry (several events per Zenoh sample: SampleBatch)
+    ok = [b for b in blobs if b and len(b) % WIRE_EVENT.size == 0]
     return np.frombuffer(b"".join(ok), WIRE_EVENT.numpy_dtype())
 
 

@@ -7,17 +7,34 @@ What it does each 1 ms tick:
    other frame passes the receive-side wire faults and is judged: a command is *valid* only with
    DLC 8, a good CRC and an advanced alive counter; everything is counted and published as a
    WIRE_EVENT on ``Keys.wire_rx("crane")`` (verdicts: :class:`rcbench.protocols.crane.WireVerdict`);
-2. supervises: OFF -> READY after ``boot_s``; a valid command with Enable -> REMOTE_ACTIVE; Enable
-   low -> STOPPING -> READY at standstill; no valid command for ``watchdog_periods`` command periods
-   while REMOTE_ACTIVE -> latch WATCHDOG; the ``estop`` fault -> latch ESTOP.  A latched fault
-   makes every axis ramp to zero at its deceleration limit (STOPPING, then FAULT at standstill);
-   clearing needs a rising edge of Enable (low, then high) in FAULT with the e-stop released, which
-   resumes REMOTE_ACTIVE (an edge at any other time is consumed, so nothing restarts by itself);
-3. integrates the drive model per axis: requests clamped to +-100 % of rated speed (flagged),
-   a ramp generator at the acceleration/deceleration limits, a first-order velocity lag tau_c,
-   the position integral; travel limit switches stop motion into the limit;
+2. supervises, as the PLC's state machine (:meth:`CraneEmulator._accept`, :meth:`_supervise`):
+
+   * OFF -> READY after ``boot_s`` (DriveReady; brake closed);
+   * READY -> ENABLED on an Enable rising edge with a zero reference (dead-man held, brake closed);
+   * ENABLED -> REMOTE_ACTIVE on a Run rising edge with a zero reference (brake released, speed
+     references applied); Run low -> STOPPING -> ENABLED at standstill; Enable low -> STOPPING ->
+     READY (from ENABLED at once);
+   * zero-reference interlock: an Enable, Run or FaultReset edge with any reference outside its axis
+     dead band is refused: nothing changes, ``InterlockZeroRef`` is set (until Enable low or an
+     accepted edge) and ``interlock_rejects`` counts it; an edge is consumed either way, so a refused
+     or early edge never acts later by itself (a Run held high through enabling needs low, then high);
+   * no valid command for ``watchdog_periods`` command periods while ENABLED or REMOTE_ACTIVE ->
+     latch WATCHDOG; the ``estop`` fault -> latch ESTOP.  A latched fault makes every axis ramp to
+     zero at its deceleration limit (STOPPING, then FAULT at standstill; DriveReady 0); a FaultReset
+     rising edge with Enable high and a zero reference in FAULT, with the e-stop released, clears it
+     (-> ENABLED; Run needs a new edge);
+   * Local (``plc.remote = false``, ``--local`` or the live ``local`` fault): commands are judged and
+     counted but their bits and references ignored, Remote = 0, a moving crane stops (STOPPING ->
+     READY); back in Remote the controller must give a new Enable edge;
+3. shapes each reference: clamped to +-100 % (flagged), zero inside the axis's dead band
+   (``dead_band_pct``) or below its minimum speed (``min_speed_pct``); the drive model per axis (in
+   the world, or here with ``--local-drives``) is a ramp generator at the acceleration/deceleration
+   limits, a first-order velocity lag tau_c and the position integral; travel limit switches stop
+   motion into the limit;
 4. sends CraneStatus and the two position frames every 20 ms (through the send-side wire faults),
-   each published on ``Keys.wire_tx("crane")``;
+   each published on ``Keys.wire_tx("crane")``; the positions are those of an encoder: the true
+   position plus Gaussian noise (``position_noise_mm``, a seeded RNG), quantised to
+   ``position_resolution_mm``;
 5. publishes the trolley position (TROLLEY_POSITION: x = trolley, y = bridge, z = hoist, metres,
    world frame) and its truth (CRANE_TRUTH) on the backplane.
 
@@ -35,6 +52,7 @@ import argparse
 import json
 import logging
 import math
+import random
 import sys
 import time
 import tomllib
@@ -91,10 +109,19 @@ class AxisConfig:
     tau_c_s: float
     min_m: float
     max_m: float
+    #: a reference within +-dead_band_pct of rated speed is zero (and counts as zero for the interlock)
+    dead_band_pct: float = 0.05
+    #: a reference outside the dead band that asks less than this (% of rated) gives zero speed
+    min_speed_pct: float = 0.1
 
     def validate(self, where: str) -> None:
         for name in ("rated_speed_mps", "accel_mps2", "decel_mps2", "tau_c_s"):
             _positive(f"{where}.{name}", getattr(self, name))
+        for name in ("dead_band_pct", "min_speed_pct"):
+            value = getattr(self, name)
+            _finite(f"{where}.{name}", value)
+            if not 0.0 <= value < 100.0:
+                raise ValueError(f"{where}.{name} must be in [0, 100) % of rated speed, got {value!r}")
         for name in ("min_m", "max_m"):
             value = getattr(self, name)
             _finite(f"{where}.{name}", value)
@@ -103,6 +130,20 @@ class AxisConfig:
                                  f"+-{proto.POSITION_LIMIT_M:.3f} m")
         if self.min_m >= self.max_m:
             raise ValueError(f"{where}: min_m ({self.min_m}) must be below max_m ({self.max_m})")
+
+    @property
+    def dead_band_raw(self) -> int:
+        """The dead band in raw reference units (0.01 %)."""
+        return int(round(self.dead_band_pct / 100.0 * proto.REF_FULL_SCALE))
+
+    def shaped_speed_mps(self, ref: int) -> float:
+        """The speed the PLC asks of the drive for a clamped raw reference: zero inside the dead band
+        and below the minimum speed."""
+        if abs(ref) <= self.dead_band_raw:
+            return 0.0
+        if abs(ref) * 100.0 < self.min_speed_pct * proto.REF_FULL_SCALE:
+            return 0.0
+        return proto.ref_to_speed(ref, self.rated_speed_mps)
 
 
 def _default_axes() -> dict[str, AxisConfig]:
@@ -126,6 +167,11 @@ class CraneConfig:
     boot_s: float = 0.2
     tick_s: float = 0.001
     drive_dead_time_s: float = 0.005
+    #: the Remote/Local key switch: False = Local, the CAN commands are ignored
+    remote: bool = True
+    #: position feedback as an encoder gives it: Gaussian noise (std), then quantised to the resolution
+    position_resolution_mm: float = 0.1
+    position_noise_mm: float = 0.05
     initial_position_m: dict[str, float] = field(default_factory=lambda: {"x": 0.57587, "y": 0.0, "z": 1.5})
     axes: dict[str, AxisConfig] = field(default_factory=_default_axes)
 
@@ -137,6 +183,16 @@ class CraneConfig:
             raise ValueError(f"plc.boot_s must be in 0..60 s, got {self.boot_s!r}")
         if not (0.0 < self.tick_s <= 0.01):
             raise ValueError(f"plc.tick_s must be in (0, 0.01] s, got {self.tick_s!r}")
+        if not isinstance(self.remote, bool):
+            raise ValueError(f"plc.remote must be true or false, got {self.remote!r}")
+        _positive("plc.position_resolution_mm", self.position_resolution_mm)
+        steps = self.position_resolution_mm / proto.POSITION_SCALE_MM
+        if abs(steps - round(steps)) > 1e-6:
+            raise ValueError(f"plc.position_resolution_mm must be a multiple of the position signal's "
+                             f"{proto.POSITION_SCALE_MM} mm LSB, got {self.position_resolution_mm!r}")
+        _finite("plc.position_noise_mm", self.position_noise_mm)
+        if self.position_noise_mm < 0:
+            raise ValueError(f"plc.position_noise_mm must be >= 0, got {self.position_noise_mm!r}")
         if isinstance(self.watchdog_periods, bool) or not isinstance(self.watchdog_periods, int) \
                 or self.watchdog_periods < 1:
             raise ValueError(f"plc.watchdog_periods must be an integer >= 1, got {self.watchdog_periods!r}")
@@ -351,13 +407,23 @@ class CraneEmulator(Emulator):
         self.drives = {axis: AxisDrive(axis, config.axes[axis], config.initial_position(axis)) for axis in AXES}
         self.state = CraneState.OFF
         self.latched = FaultBits.NONE
-        self._rx_faults: WireFaults = WireFaults(self.rng)
-        self._tx_faults: WireFaults = WireFaults(self.rng)
+        self._rx_faults: WireFaults = WireFaults(self.rng, in_order=True)    # a bus never reorders frames
+        self._tx_faults: WireFaults = WireFaults(self.rng, in_order=True)
         self._prev_counter: int | None = None
         self._last_valid_ns: int | None = None
-        self._requests_mps = (0.0, 0.0, 0.0)    # clamped speed requests of the last valid command
-        self._enable = False
-        self._enable_low_seen = False
+        self._requests_mps = (0.0, 0.0, 0.0)    # shaped speed requests of the last valid command
+        self._enable = False                    # Enable / Run of the last valid command (False in Local)
+        self._run_bit = False
+        # the bits of the previous valid command, for edge detection (True: no edge until seen low)
+        self._prev_enable = self._prev_run = self._prev_reset = False
+        self._prev_run_raw = False              # Run as sent, with or without Enable
+        self._interlock = False                 # InterlockZeroRef: the last edge was refused
+        # a stop ends ENABLED only if it was a Run-low stop with Enable held throughout; any other
+        # (Enable low, Local, a fault) ends READY: the next start needs its Enable edge again
+        self._stop_to_enabled = False
+        self._was_remote = config.remote
+        # encoder noise: its own stream of the per-run seed, so the wire faults' pattern stays the seed's
+        self._encoder_rng = random.Random(f"{self.seed}/encoder")
         self._overspeed = False
         self._crc_seen = False                  # since the last status frame
         self._stale_seen = False
@@ -374,7 +440,8 @@ class CraneEmulator(Emulator):
         self.last_watchdog_trip: dict[str, Any] | None = None
         self.counters = {name: 0 for name in (
             "rx_valid", "rx_crc", "rx_stale", "rx_length", "rx_unknown_id", "rx_format", "rx_undecodable",
-            "rx_lost_commands", "rx_echoes", "tx_frames", "tx_errors", "watchdog_trips", "estops", "bad_measurements")}
+            "rx_lost_commands", "rx_echoes", "tx_frames", "tx_errors", "watchdog_trips", "estops", "bad_measurements",
+            "interlock_rejects", "fault_resets", "fault_resets_ignored", "run_without_enable", "rx_ignored_local")}
         self._pub_position = self._pub_truth = self._pub_rx = self._pub_tx = None
 
     # --- Emulator interface ------------------------------------------------------------------
@@ -423,7 +490,7 @@ class CraneEmulator(Emulator):
         deadlines = [self._next_status_ns, self._next_feedback_ns]
         if self.state == CraneState.OFF:
             deadlines.append(self._start_ns + int(self.config.boot_s * 1e9))
-        elif self.state == CraneState.REMOTE_ACTIVE and self._last_valid_ns is not None:
+        elif self.state in (CraneState.ENABLED, CraneState.REMOTE_ACTIVE) and self._last_valid_ns is not None:
             deadlines.append(self._last_valid_ns + int(self.config.watchdog_s * 1e9) + 1)
         elif self.state == CraneState.STOPPING:
             deadlines.append(now_ns + int(STANDSTILL_POLL_S * 1e9))
@@ -464,6 +531,12 @@ class CraneEmulator(Emulator):
             "latched_bits": _flag_names(self.latched),
             "limit_bits": _flag_names(self.limits()),
             "enable": self._enable,
+            "run": self._run_bit,
+            "remote": self.remote,
+            "drive_ready": self.drive_ready,
+            "brake_released": self.brake_released,
+            "interlock_zero_ref": self._interlock,
+            "interface_version": proto.INTERFACE_VERSION,
             "channel": self.config.channel,
             "position_m": {a: round(d.x_m, 6) for a, d in self.drives.items()},
             "speed_mps": {a: round(d.v_mps, 6) for a, d in self.drives.items()},
@@ -477,9 +550,30 @@ class CraneEmulator(Emulator):
         if new.estop and not old.estop:
             self._latch(FaultBits.ESTOP, "e-stop opened")
         elif old.estop and not new.estop:
-            self.event("info", "e-stop released; clear the latched fault with Enable low, then high")
+            self.event("info", "e-stop released; clear the latched fault with a FaultReset edge (Enable high, "
+                       "zero reference)")
+        if new.local != old.local:
+            self.event("warning" if new.local else "info",
+                       "Remote/Local switch: " + ("Local (CAN commands ignored)" if new.local else
+                                                  "Remote (a new Enable edge is needed)"))
 
     # --- state -------------------------------------------------------------------------------
+    @property
+    def remote(self) -> bool:
+        """The Remote/Local switch: the configuration's position unless the ``local`` fault turns it."""
+        return self.config.remote and not self.faults.local
+
+    @property
+    def drive_ready(self) -> bool:
+        """DriveReady: booted and no latched fault."""
+        return self.state != CraneState.OFF and not self.latched
+
+    @property
+    def brake_released(self) -> bool:
+        """BrakeReleased: running, or still moving while stopping."""
+        return self.state == CraneState.REMOTE_ACTIVE or (
+            self.state == CraneState.STOPPING and not all(d.standstill for d in self.drives.values()))
+
     def limits(self) -> LimitBits:
         bits = LimitBits.NONE
         for axis, drive in self.drives.items():
@@ -501,6 +595,11 @@ class CraneEmulator(Emulator):
             bits |= FaultBits.LIMIT_SWITCH
         return bits
 
+    def _stop(self, reason: str, to_enabled: bool = False) -> None:
+        """Ramp every axis to zero (STOPPING); ``to_enabled``: a Run-low stop, which ends ENABLED."""
+        self._stop_to_enabled = to_enabled
+        self._set_state(CraneState.STOPPING, reason)
+
     def _set_state(self, state: CraneState, reason: str) -> None:
         if state != self.state:
             self.event("info", f"state {self.state.name} -> {state.name}: {reason}",
@@ -512,12 +611,11 @@ class CraneEmulator(Emulator):
         if not new:
             return
         self.latched |= new
-        self._enable_low_seen = False       # the low must come after the fault
         if FaultBits.ESTOP in new:
             self.counters["estops"] += 1
         self.event("warning", f"fault latched: {reason}", fault=_flag_names(new), **fields)
-        if self.state in (CraneState.READY, CraneState.REMOTE_ACTIVE):
-            self._set_state(CraneState.STOPPING, reason)
+        if self.state in (CraneState.READY, CraneState.ENABLED, CraneState.REMOTE_ACTIVE):
+            self._stop(reason)
 
     # --- receive -----------------------------------------------------------------------------
     def _receive(self, now_ns: int) -> bool:
@@ -591,32 +689,79 @@ class CraneEmulator(Emulator):
         self._prev_counter = command.counter
         self._last_valid_ns = t_ns
         self.counters["rx_valid"] += 1
+        if not self.remote:
+            # Local: the pendant has the crane; the frame was judged and counted, its content is ignored
+            self.counters["rx_ignored_local"] += 1
+            self._enable = self._run_bit = self._overspeed = False
+            self._requests_mps = (0.0, 0.0, 0.0)
+            return
         clamped = [proto.clamp_ref(ref) for ref in command.refs]
         self._overspeed = any(flag for _, flag in clamped)
-        self._requests_mps = tuple(proto.ref_to_speed(ref, self.config.axes[axis].rated_speed_mps)
-                                   for axis, (ref, _) in zip(AXES, clamped))
-        self._enable = command.enable
+        axes = [self.config.axes[axis] for axis in AXES]
+        self._requests_mps = tuple(cfg.shaped_speed_mps(ref) for cfg, (ref, _) in zip(axes, clamped))
+        zero_ref = all(abs(ref) <= cfg.dead_band_raw for cfg, (ref, _) in zip(axes, clamped))
+        enable, run, reset = command.enable, command.run and command.enable, command.fault_reset
+        if command.run and not command.enable and not self._prev_run_raw:
+            self.counters["run_without_enable"] += 1      # ignored: Run counts only under the dead-man
+        self._prev_run_raw = command.run
+        rise_enable, rise_run, rise_reset = (enable and not self._prev_enable, run and not self._prev_run,
+                                             reset and not self._prev_reset)
+        self._prev_enable, self._prev_run, self._prev_reset = enable, run, reset
+        self._enable, self._run_bit = enable, run
+        if not enable:
+            self._interlock = False
         if self.state == CraneState.OFF:
             return
         if self.latched:
-            if not command.enable:
-                self._enable_low_seen = True
-            elif self._enable_low_seen:
-                # The rising edge is consumed whether or not it clears: releasing the e-stop (or
-                # reaching standstill) with Enable held high must not restart motion by itself.
-                self._enable_low_seen = False
-                if self.state == CraneState.FAULT and not self.faults.estop:
-                    cleared, self.latched = self.latched, FaultBits.NONE
-                    self.event("info", "latched fault cleared by Enable low -> high", cleared=_flag_names(cleared))
-                    self._set_state(CraneState.REMOTE_ACTIVE, "fault cleared, Enable high")
-                else:
-                    why = "e-stop still open" if self.faults.estop else "not yet at standstill"
-                    self.event("warning", f"Enable edge ignored: {why}; repeat Enable low -> high")
+            if rise_reset:
+                self._fault_reset(enable, zero_ref, command)
             return
-        if command.enable and self.state in (CraneState.READY, CraneState.STOPPING):
-            self._set_state(CraneState.REMOTE_ACTIVE, "Enable high")
-        elif not command.enable and self.state == CraneState.REMOTE_ACTIVE:
-            self._set_state(CraneState.STOPPING, "Enable low")
+        if self.state == CraneState.READY:
+            if rise_enable and self._interlock_ok(zero_ref, "Enable", command):
+                self._set_state(CraneState.ENABLED, "Enable high, zero reference")
+        elif self.state == CraneState.ENABLED:
+            if not enable:
+                self._set_state(CraneState.READY, "Enable low")
+            elif rise_run and self._interlock_ok(zero_ref, "Run", command):
+                self._set_state(CraneState.REMOTE_ACTIVE, "Run high, zero reference: brake released")
+        elif self.state == CraneState.REMOTE_ACTIVE:
+            if not enable:
+                self._stop("Enable low")
+            elif not run:
+                self._stop("Run low", to_enabled=True)
+        elif self.state == CraneState.STOPPING and not enable:
+            self._stop_to_enabled = False       # Enable dropped while stopping: ends READY
+
+    def _interlock_ok(self, zero_ref: bool, what: str, command: CraneCommand) -> bool:
+        """The zero-reference interlock for an edge of ``what``: False (refused, flagged, counted) when a
+        reference is outside its dead band."""
+        if zero_ref:
+            self._interlock = False
+            return True
+        self._interlock = True
+        self.counters["interlock_rejects"] += 1
+        self.event("warning", f"{what} edge refused by the zero-reference interlock: references "
+                   f"{list(command.refs)} (0.01 %) are not all zero; send it again with zero references",
+                   refs=list(command.refs), count=self.counters["interlock_rejects"])
+        return False
+
+    def _fault_reset(self, enable: bool, zero_ref: bool, command: CraneCommand) -> None:
+        if not enable:
+            why = "Enable is low"
+        elif self.state != CraneState.FAULT:
+            why = "not yet at standstill"
+        elif self.faults.estop:
+            why = "e-stop still open"
+        else:
+            if not self._interlock_ok(zero_ref, "FaultReset", command):
+                return
+            cleared, self.latched = self.latched, FaultBits.NONE
+            self.counters["fault_resets"] += 1
+            self.event("info", "latched fault cleared by FaultReset", cleared=_flag_names(cleared))
+            self._set_state(CraneState.ENABLED, "fault reset, Enable high")
+            return
+        self.counters["fault_resets_ignored"] += 1
+        self.event("warning", f"FaultReset ignored: {why}; give a new FaultReset edge (Enable high, zero reference)")
 
     # --- supervise, integrate ----------------------------------------------------------------
     def _supervise(self, now_ns: int, judge_watchdog: bool = True) -> None:
@@ -625,7 +770,22 @@ class CraneEmulator(Emulator):
             self._set_state(CraneState.STOPPING if self.latched else CraneState.READY, "boot complete")
         if self.faults.estop and FaultBits.ESTOP not in self.latched:
             self._latch(FaultBits.ESTOP, "e-stop opened")
-        if judge_watchdog and self.state == CraneState.REMOTE_ACTIVE and \
+        remote = self.remote
+        if remote != self._was_remote:
+            self._was_remote = remote
+            # either way the controller must show a new edge of every bit before it acts
+            self._prev_enable = self._prev_run = self._prev_reset = True
+            self._interlock = False
+            if not remote:
+                self._enable = self._run_bit = self._overspeed = False
+                self._requests_mps = (0.0, 0.0, 0.0)
+                if self.state == CraneState.REMOTE_ACTIVE:
+                    self._stop("switched to Local")
+                elif self.state == CraneState.STOPPING:
+                    self._stop_to_enabled = False
+                elif self.state == CraneState.ENABLED:
+                    self._set_state(CraneState.READY, "switched to Local")
+        if judge_watchdog and self.state in (CraneState.ENABLED, CraneState.REMOTE_ACTIVE) and \
                 now_ns - self._last_valid_ns > self.config.watchdog_s * 1e9:
             since_ms = (now_ns - self._last_valid_ns) / 1e6
             self.counters["watchdog_trips"] += 1
@@ -646,7 +806,12 @@ class CraneEmulator(Emulator):
 
     def _check_standstill(self) -> None:
         if self.state == CraneState.STOPPING and all(d.standstill for d in self.drives.values()):
-            self._set_state(CraneState.FAULT if self.latched else CraneState.READY, "standstill")
+            if self.latched:
+                self._set_state(CraneState.FAULT, "standstill")
+            elif self._stop_to_enabled and self._enable and self.remote:
+                self._set_state(CraneState.ENABLED, "standstill after Run low, Enable held: brake closed")
+            else:
+                self._set_state(CraneState.READY, "standstill: brake closed")
 
     def _send_setpoint(self, now_ns: int) -> None:
         targets = self.drive_targets()
@@ -693,20 +858,30 @@ class CraneEmulator(Emulator):
         if now_ns >= self._next_status_ns:
             self._next_status_ns = _next_deadline(self._next_status_ns, now_ns, self.config.status_period_s)
             status = CraneStatus(self.state, self.reported_faults(), self.limits(), self.counters["rx_crc"],
-                                 self.counters["rx_stale"], self._enable, self._status_counter)
+                                 self.counters["rx_stale"], self._enable, self._status_counter,
+                                 run_active=self._run_bit, remote=self.remote, drive_ready=self.drive_ready,
+                                 brake_released=self.brake_released, interlock_zero_ref=self._interlock,
+                                 interface_version=proto.INTERFACE_VERSION)
             self._status_counter = proto.next_counter(self._status_counter)
             self._crc_seen = self._stale_seen = False
             self._tx_faults.submit(now_ns, (proto.STATUS_ID, proto.encode_status(status)), self.faults)
         if now_ns >= self._next_feedback_ns:
             self._next_feedback_ns = _next_deadline(self._next_feedback_ns, now_ns, self.config.feedback_period_s)
-            d = self.drives
-            position = CranePosition(d["bridge"].x_m * 1e3, d["trolley"].x_m * 1e3, d["hoist"].x_m * 1e3,
-                                     self._feedback_counter)
+            bridge, trolley, hoist = (self.encoder_mm(self.drives[a].x_m) for a in AXES)
+            position = CranePosition(bridge, trolley, hoist, self._feedback_counter)
             self._feedback_counter = proto.next_counter(self._feedback_counter)
             for frame in proto.encode_feedback(position):
                 self._tx_faults.submit(now_ns, frame, self.faults)
         for can_id, data in self._tx_faults.due(now_ns):
             self._send(can_id, data)
+
+    def encoder_mm(self, x_m: float) -> float:
+        """An axis position as the encoder reports it: plus Gaussian noise, quantised to the resolution."""
+        x_mm = x_m * 1e3
+        if self.config.position_noise_mm:
+            x_mm += self._encoder_rng.gauss(0.0, self.config.position_noise_mm)
+        resolution = self.config.position_resolution_mm
+        return round(x_mm / resolution) * resolution
 
     def _send(self, can_id: int, data: bytes) -> None:
         import can

@@ -23,7 +23,7 @@ from typing import Any
 
 from rcbench.emulators.faults import FaultSettings
 from rcbench.protocols.backplane import (
-    DEFAULT_BASE_PORT, DEFAULT_BENCH, EMULATOR_NAMES, BackplaneConfig, open_session,
+    DEFAULT_BASE_PORT, DEFAULT_BENCH, EMULATOR_ALIASES as ALIASES, EMULATOR_NAMES, BackplaneConfig, open_session,
 )
 
 _TRUE = {"true", "1", "yes", "on"}
@@ -61,7 +61,9 @@ def parse_assignments(assignments: list[str]) -> dict[str, Any]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("emulator", choices=EMULATOR_NAMES, help="which emulator")
+    parser.add_argument("emulator", choices=[*EMULATOR_NAMES, *ALIASES], metavar="EMULATOR",
+                        help=f"which emulator: {', '.join(EMULATOR_NAMES)} (or "
+                             + ", ".join(f"{a} = {n}" for a, n in ALIASES.items()) + ")")
     parser.add_argument("settings", nargs="*", metavar="KEY=VALUE",
                         help=f"fault settings: {', '.join(f.name for f in fields(FaultSettings))}")
     parser.add_argument("--clear", action="store_true", help="reset every fault setting to its default first")
@@ -75,6 +77,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.timeout_s) and args.timeout_s > 0):
         raise ValueError(f"--timeout-s: a finite number > 0 s, got {args.timeout_s}")
+    args.emulator = ALIASES.get(args.emulator, args.emulator)
     changes = FaultSettings().as_dict() if args.clear else {}
     changes.update(parse_assignments(args.settings))
     if not changes:

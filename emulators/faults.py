@@ -10,6 +10,8 @@ subset of the fields of :class:`FaultSettings` put on ``rcbench/<bench>/<emulato
 * Sensor faults (``force_noise_N``, ``force_bias_N``, ``force_spike_N`` at ``force_spike_rate_hz``)
   corrupt the measured force (the iiwa's wrench estimate).
 * ``estop``: the crane PLC reports an e-stop and ramps to zero (a status bit, not a safety function).
+* ``local``: the crane PLC's Remote/Local switch turned to Local: it ignores the CAN commands (judged
+  and counted only), reports Remote = 0 and stops a moving crane; back to Remote needs a new Enable edge.
 * ``freeze``: the process stays alive (liveliness token kept) but stops sending and integrating,
   like a hung controller.
 """
@@ -44,6 +46,7 @@ class FaultSettings:
     force_spike_N: float = 0.0
     force_spike_rate_hz: float = 0.0
     estop: bool = False
+    local: bool = False
     freeze: bool = False
 
     def __post_init__(self) -> None:
@@ -82,11 +85,15 @@ class WireFaults(Generic[T]):
     """Loss, delay, jitter and duplication for one direction of one wire.
 
     ``submit(now_ns, item)`` queues the item's deliveries; ``due(now_ns)`` yields what is due, in
-    order.  Delay and jitter keep per-packet order only statistically, as a real network does.
+    order.  Delay and jitter keep per-packet order only statistically, as a real network does -- unless
+    ``in_order``: a CAN bus serialises its frames, so a delayed frame holds back the ones sent after it
+    (no frame is ever delivered before one sent earlier).
     """
 
-    def __init__(self, rng: random.Random) -> None:
+    def __init__(self, rng: random.Random, in_order: bool = False) -> None:
         self._rng = rng
+        self._in_order = in_order
+        self._last_due_ns = 0
         self._queue: list[tuple[int, int, T]] = []
         self._seq = 0
         self.dropped = 0
@@ -104,8 +111,11 @@ class WireFaults(Generic[T]):
             delay_s = faults.delay_s
             if faults.jitter_s:
                 delay_s += self._rng.uniform(0.0, faults.jitter_s)
+            due_ns = now_ns + int(delay_s * 1e9)
+            if self._in_order:
+                due_ns = self._last_due_ns = max(due_ns, self._last_due_ns)
             self._seq += 1
-            heapq.heappush(self._queue, (now_ns + int(delay_s * 1e9), self._seq, item))
+            heapq.heappush(self._queue, (due_ns, self._seq, item))
 
     def due(self, now_ns: int) -> Iterator[T]:
         for _, item in self.due_with_time(now_ns):
@@ -182,6 +192,8 @@ def add_fault_arguments(parser) -> None:
         group.add_argument(flag, dest=f"fault_{name}", type=float, default=None, metavar="X", help=helps[name])
     group.add_argument("--estop", dest="fault_estop", action="store_const", const=True, default=None,
                        help="start with the e-stop status bit set (crane)")
+    group.add_argument("--local", dest="fault_local", action="store_const", const=True, default=None,
+                       help="start with the PLC's Remote/Local switch in Local: CAN commands ignored (crane)")
     group.add_argument("--freeze", dest="fault_freeze", action="store_const", const=True, default=None,
                        help="start frozen: alive but neither sending nor integrating")
 
@@ -192,7 +204,7 @@ def faults_from_args(args, base: FaultSettings | None = None) -> FaultSettings:
     Raises ``ValueError`` naming the setting when a value is invalid (e.g. ``--loss-pct 120``).
     """
     changes: dict[str, Any] = {}
-    for name in [*_FAULT_FLAGS.values(), "estop", "freeze"]:
+    for name in [*_FAULT_FLAGS.values(), "estop", "local", "freeze"]:
         value = getattr(args, f"fault_{name}", None)
         if value is not None:
             changes[name] = value

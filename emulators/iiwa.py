@@ -6,16 +6,27 @@ What it does, as the robot application would:
   216-byte state datagram to the PC address (default ``127.0.0.1:30008``) every state period
   (profile ``stock``: sleeps 36 ms after each datagram, like the published application, so the period
   is 36 ms plus up to a tick; ``fast``: a fixed 4 ms rate, a modified application);
-* servos the flange towards the latest VALID command: a first-order lag (DirectServo tau = 20 ms,
+* servos the flange towards the latest command it executed: a first-order lag (DirectServo tau = 20 ms,
   SmartServo 2.5 ms: half the minimum trajectory execution time, the first-order lag with the same mean
-  delay) with Cartesian speed and acceleration limits (and braking so that the acceleration limit never
-  makes it overshoot);
-* ignores and counts invalid datagrams: wrong length, non-finite, unreachable (inverse kinematics
-  fails or needs joints beyond their limits), or farther than ``max_step_mm``/``max_step_rad`` from the
-  current pose (the real robot refuses such a jump: no motion);
+  delay) after the servo's dead time, with Cartesian speed and acceleration limits (and braking so that
+  the acceleration limit never makes it overshoot);
+* is as unforgiving as the robot (issue 9.2): the application copies any 48-byte datagram into the
+  servo's destination, so a far pose is **executed** at the servo's limits -- and recorded as a
+  ``hazard`` event (``kind = "hazard"``, the step size) when the step from the previous destination
+  exceeds what the harness's limits allow (``hazard_step_mm`` / ``hazard_step_rad``); a non-finite or
+  unreachable pose (inverse kinematics fails or needs joints beyond their limits) **ends the
+  application**, as the exception handler of the robot's loop does: the arm holds, state stops, an
+  event says why, exit code 4.  Only datagrams of another length are ignored (and counted);
 * after ``no_command_timeout_s`` (10 s) without a datagram (the application's socket receive timeout:
-  any datagram resets it, valid or not), counted from the start too, stops and exits with code 3 (an
-  event says why).
+  any datagram resets it, of any length, valid or not, from anyone), counted from the start too, stops
+  and exits with code 3 (an event says why).
+
+The kinematics are the robot's as configured on the robot: ``robot_model`` (iiwa14_r820 | iiwa7_r800)
+and its media flange (``flange`` or ``flange_offset_mm``), the same options as the harness's.  The
+application holds the Cartesian home in *its* flange frame (media flange included), so an emulator with
+a 35 mm media flange reports other joint angles for the same pose, and a harness configured without the
+flange refuses to command it (its connect-time kinematics check).  The application servos its flange
+frame, so a tool on the robot does not change what it streams: the emulator has no tool option.
 
 Joint positions come from the inverse kinematics of the servoed pose (arm angle fixed, seeded with the
 previous solution).  External joint torques are ``J(q)ᵀ·w`` where ``w`` is the wrench the plant's
@@ -64,6 +75,7 @@ from rcbench.protocols.iiwa import (COMMAND_PORT, DIRECTSERVO_MIN_TRAJECTORY_S, 
 
 DEFAULT_CONFIG_PATH = Path(__file__).with_name("iiwa.toml")
 EXIT_NO_COMMAND = 3
+EXIT_APPLICATION_ERROR = 4      #: a non-finite or unreachable destination ended the application
 
 STATE_PERIOD_BY_PROFILE_S = {"stock": STOCK_STATE_PERIOD_S, "fast": FAST_STATE_PERIOD_S}
 #: the servo's dead time: a destination acts this long after its datagram arrived (it also covers the
@@ -111,8 +123,11 @@ class IiwaConfig:
     max_accel_mps2: float = 5.0
     max_angular_speed_radps: float = 1.0
     elbow_angle_rad: float = 0.0
-    max_step_mm: float = 25.0
-    max_step_rad: float = 0.1
+    robot_model: str = kin.DEFAULT_ROBOT_MODEL
+    flange: str | None = None                # a kinematics.FLANGES key (None: none) ...
+    flange_offset_mm: float | None = None    # ... or the media flange's offset given explicitly
+    hazard_step_mm: float = 5.0
+    hazard_step_rad: float = 0.05
     no_command_timeout_s: float = NO_COMMAND_TIMEOUT_S
     joint_torque_noise_Nm: float = 0.3
     joint_torque_bias_Nm: float | tuple[float, ...] = 0.0
@@ -134,8 +149,8 @@ class IiwaConfig:
             raise ValueError(f"iiwa config profile: one of {sorted(STATE_PERIOD_BY_PROFILE_S)}, got {self.profile!r}")
         if self.servo not in SERVO_TAU_BY_MODE_S:
             raise ValueError(f"iiwa config servo: one of {sorted(SERVO_TAU_BY_MODE_S)}, got {self.servo!r}")
-        positive = ("max_speed_mps", "max_accel_mps2", "max_angular_speed_radps", "max_step_mm", "max_step_rad",
-                    "no_command_timeout_s", "tick_s")
+        positive = ("max_speed_mps", "max_accel_mps2", "max_angular_speed_radps", "hazard_step_mm",
+                    "hazard_step_rad", "no_command_timeout_s", "tick_s")
         optional_positive = ("state_period_s", "servo_tau_s", "servo_dead_time_s")
         for name in positive + optional_positive:
             value = getattr(self, name)
@@ -155,6 +170,15 @@ class IiwaConfig:
             raise ValueError(f"iiwa config seed: an integer, got {self.seed!r}")
         if not isinstance(self.faults, FaultSettings):
             raise ValueError("iiwa config faults: a FaultSettings")
+        self.kinematics  # validates robot_model, flange, flange_offset_mm
+
+    @property
+    def kinematics(self) -> kin.Kinematics:
+        """The robot's kinematics as configured on the robot (model and media flange)."""
+        try:
+            return kin.make_kinematics(self.robot_model, self.flange, self.flange_offset_mm)
+        except ValueError as exc:
+            raise ValueError(f"iiwa config: {exc}") from None
 
     @property
     def resolved_state_period_s(self) -> float:
@@ -362,10 +386,11 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                             a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
 
 
-def jacobian_and_gravity(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`kinematics.jacobian` and :func:`gravity_torques_Nm` of ``q`` from one pass over the
+def jacobian_and_gravity(q: np.ndarray, kinematics: kin.Kinematics = kin.DEFAULT_KINEMATICS
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`Kinematics.jacobian` and :func:`gravity_torques_Nm` of ``q`` from one pass over the
     joint frames: what a state datagram needs, at a tenth of their separate cost."""
-    axes, points, flange, _ = kin._joint_frames(q)
+    axes, points, flange, _ = kinematics._joint_frames(q)
     axes_arr, points_arr = np.array(axes), np.array(points)
     jac = np.empty((6, 7))
     jac[0:3] = _cross(axes_arr, flange - points_arr).T
@@ -373,9 +398,9 @@ def jacobian_and_gravity(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return jac, _gravity_from_frames(axes_arr, points_arr, flange)
 
 
-def gravity_torques_Nm(q: np.ndarray) -> np.ndarray:
+def gravity_torques_Nm(q: np.ndarray, kinematics: kin.Kinematics = kin.DEFAULT_KINEMATICS) -> np.ndarray:
     """Joint torques (Nm) that hold the point-mass model of the links against gravity."""
-    axes, points, flange, _ = kin._joint_frames(q)
+    axes, points, flange, _ = kinematics._joint_frames(q)
     return _gravity_from_frames(np.array(axes), np.array(points), flange)
 
 
@@ -425,9 +450,11 @@ class IiwaEmulator(Emulator):
         self._state_period_ns = int(round(self.state_period_s * 1e9))
         self.noise_rng = np.random.default_rng(self.seed)
         self.bias_Nm = config.bias_vector_Nm()
+        self.kinematics = config.kinematics
         home_p = np.array(HOME_POSE.position_m)
         home_r = kin.euler_zyx_to_matrix(*HOME_POSE.abc_rad)
-        self.q = kin.inverse((home_p, home_r), kin.DEFAULT_SEED, config.elbow_angle_rad)
+        # the application holds the Cartesian home in its own flange frame (media flange included)
+        self.q = self.kinematics.inverse((home_p, home_r), kin.DEFAULT_SEED, config.elbow_angle_rad)
         # the world's latest arm measurement (home at rest until the first arrives)
         self.meas_t_ns: int | None = None
         self.meas_position_m = home_p.copy()
@@ -435,6 +462,8 @@ class IiwaEmulator(Emulator):
         self.meas_rotation = home_r.copy()
         self.meas_target_m = home_p.copy()
         self._checked_pose: tuple[np.ndarray, np.ndarray] = (home_p.copy(), home_r.copy())   # IK-verified
+        # the servo's destination (the last executed command; home at start): steps are judged from it
+        self._destination: tuple[np.ndarray, np.ndarray] | None = None
         self.rx_faults: WireFaults[tuple[bytes, tuple[str, int]]] = WireFaults(self.rng)
         self.tx_faults: WireFaults[bytes] = WireFaults(self.rng)
         self.force_faults = ForceFaults(self.rng)
@@ -444,7 +473,6 @@ class IiwaEmulator(Emulator):
         self._pending_setpoint: tuple | None = None
         self._last_abc: tuple | None = None
         self._last_rotation = home_r
-        self._last_rotation_step_rad = 0.0
         # scheme-sign contact force from the world (N, world xyz) and what was last reported
         self.contact_force_N = np.zeros(3)
         self.reported_force_x_N = 0.0
@@ -465,6 +493,10 @@ class IiwaEmulator(Emulator):
         self.socket_errors = 0
         self.ik_failures = 0
         self.ik_checks = 0
+        self._last_step_mm = self._last_step_rad = 0.0
+        self.hazards = 0                 # executed steps beyond hazard_step_mm / hazard_step_rad
+        self.largest_step_mm = 0.0
+        self.end_reason: str | None = None    # why the application ended (non-finite, unreachable)
         self.bad_force_samples = 0       # arm measurements rejected (length, non-finite)
         self._undrained_ticks = 0
 
@@ -533,6 +565,8 @@ class IiwaEmulator(Emulator):
         for arrival_ns, (payload, source) in self.rx_faults.due_with_time(now_ns):
             self._handle_command(now_ns, payload, source, arrival_ns)
         self._forward_setpoint()
+        if self.stopped:        # the application has ended: no state, no motion
+            return
         if (drained or self._undrained_ticks >= _MAX_UNDRAINED_TICKS) and self._watchdog(now_ns):
             return
         if now_ns >= self.next_state_ns:
@@ -572,22 +606,36 @@ class IiwaEmulator(Emulator):
         # the application's 10 s timeout is its socket's receive timeout: any datagram that arrives resets
         # it, of any length, valid or not, from anyone
         self.last_datagram_ns = now_ns
-        verdict, detail = self._validate(payload, arrival_ns)
+        verdict, detail = self._execute(payload, arrival_ns)
         self._rx_pub.add(now_ns, WIRE_EVENT.pack(arrival_ns, self.config.command_port, min(len(payload), 65535),
                                                  payload_digest(payload), int(verdict)))
         self.counts[verdict.name.lower()] += 1
-        if verdict is not CommandVerdict.VALID:
+        if verdict in (CommandVerdict.NON_FINITE, CommandVerdict.UNREACHABLE):
+            self._end_application(now_ns, verdict, detail, source)
+            return
+        if verdict not in (CommandVerdict.VALID, CommandVerdict.HAZARD_STEP):
             if self.counts[verdict.name.lower()] <= _REJECTION_EVENTS_PER_VERDICT:
                 self.event("warning", f"command ignored: {detail}", verdict=verdict.name.lower(),
                            source=f"{source[0]}:{source[1]}", count=self.counts[verdict.name.lower()])
             return
+        if verdict is CommandVerdict.HAZARD_STEP:
+            # executed, as the robot would: the hazard is recorded, never refused (safety is the harness's)
+            self.event("error", f"HAZARD: {detail}", kind="hazard", source=f"{source[0]}:{source[1]}",
+                       step_mm=round(self._last_step_mm, 3), step_rad=round(self._last_step_rad, 5),
+                       hazard_step_mm=self.config.hazard_step_mm, hazard_step_rad=self.config.hazard_step_rad,
+                       count=self.hazards)
         self.last_valid_ns = now_ns
         if self.client is None:
             self.event("info", "first valid command: client connected", source=f"{source[0]}:{source[1]}")
         self.client = source
 
-    def _validate(self, payload: bytes, arrival_ns: int) -> tuple[CommandVerdict, str]:
-        """Verdict of one command; a valid one becomes the pending set-point for the world."""
+    def _execute(self, payload: bytes, arrival_ns: int) -> tuple[CommandVerdict, str]:
+        """What the application does with one datagram; an executed one becomes the pending set-point.
+
+        As the Sunrise application: a 48-byte datagram is the servo's new destination, whatever it is;
+        a non-finite or unreachable one throws in ``setDestination`` (the caller ends the application);
+        another length is not a command (ignored).  A step from the previous destination beyond the
+        hazard thresholds is executed and reported as HAZARD_STEP."""
         if self.stopped:
             return CommandVerdict.STOPPED, "application stopped"
         try:
@@ -595,30 +643,44 @@ class IiwaEmulator(Emulator):
         except IiwaDecodeError as exc:
             verdict = CommandVerdict.WRONG_LENGTH if exc.reason == "length" else CommandVerdict.NON_FINITE
             return verdict, str(exc)
-        position = np.array(pose.position_m)
+        position = pose.position_m          # a tuple: math.dist on it, not numpy, at 250 commands/s
         abc = pose.abc_rad
         if abc != self._last_abc:           # commands mostly keep their orientation: convert once
             self._last_abc, self._last_rotation = abc, kin.euler_zyx_to_matrix(*abc)
-            self._last_rotation_step_rad = kin.rotation_angle_between(self.meas_rotation, self._last_rotation)
         rotation = self._last_rotation
-        current = self.measured_position_m(arrival_ns)
-        step_m = float(np.linalg.norm(position - current))
-        step_rad = self._last_rotation_step_rad
-        if step_m > self.config.max_step_mm / 1000.0 or step_rad > self.config.max_step_rad:
-            return (CommandVerdict.STEP_TOO_LARGE,
-                    f"step of {step_m * 1000:.1f} mm / {step_rad:.3f} rad from the current pose exceeds "
-                    f"{self.config.max_step_mm} mm / {self.config.max_step_rad} rad")
         checked_p, checked_r = self._checked_pose
-        if (float(np.linalg.norm(position - checked_p)) > IK_RECHECK_M
+        if (math.dist(position, checked_p) > IK_RECHECK_M
                 or kin.rotation_angle_between(checked_r, rotation) > IK_RECHECK_RAD):
             self.ik_checks += 1
             try:
-                kin.inverse((position, rotation), self.q, self.config.elbow_angle_rad)
+                self.kinematics.inverse((position, rotation), self.q, self.config.elbow_angle_rad)
             except kin.KinematicsError as exc:
-                return CommandVerdict.UNREACHABLE, f"unreachable pose {pose.as_tuple()}: {exc}"
+                return CommandVerdict.UNREACHABLE, f"unreachable destination {pose.as_tuple()}: {exc}"
             self._checked_pose = (position, rotation)
+        if self._destination is None:       # the first command: its step is from where the arm is
+            previous_p, previous_r = self.measured_position_m(arrival_ns), self.meas_rotation
+        else:
+            previous_p, previous_r = self._destination
+        self._last_step_mm = math.dist(position, previous_p) * 1000.0
+        self._last_step_rad = (0.0 if previous_r is rotation else kin.rotation_angle_between(previous_r, rotation))
+        self.largest_step_mm = max(self.largest_step_mm, self._last_step_mm)
+        self._destination = (position, rotation)
         self._pending_setpoint = (arrival_ns, *pose.position_m, *pose.abc_rad, 0)
+        if self._last_step_mm > self.config.hazard_step_mm or self._last_step_rad > self.config.hazard_step_rad:
+            self.hazards += 1
+            return (CommandVerdict.HAZARD_STEP,
+                    f"destination step of {self._last_step_mm:.1f} mm / {self._last_step_rad:.3f} rad executed "
+                    f"(beyond {self.config.hazard_step_mm:g} mm / {self.config.hazard_step_rad:g} rad per command)")
         return CommandVerdict.VALID, ""
+
+    def _end_application(self, now_ns: int, verdict: CommandVerdict, detail: str, source: tuple[str, int]) -> None:
+        """The robot loop's exception handler: the motion stops, the application ends (restart needed)."""
+        self.stopped = True
+        self.end_reason = f"{verdict.name.lower()}: {detail}"
+        self._hold(now_ns)
+        self.event("error", f"application ended: {detail}", reason=verdict.name.lower(),
+                   source=f"{source[0]}:{source[1]}", exit_code=EXIT_APPLICATION_ERROR)
+        self.request_stop(EXIT_APPLICATION_ERROR)
 
     def _forward_setpoint(self) -> None:
         if self._pending_setpoint is not None:
@@ -678,7 +740,7 @@ class IiwaEmulator(Emulator):
 
     def _update_joints(self, position_m: np.ndarray, now_ns: int) -> None:
         try:
-            self.q = kin.inverse((position_m, self.meas_rotation), self.q, self.config.elbow_angle_rad)
+            self.q = self.kinematics.inverse((position_m, self.meas_rotation), self.q, self.config.elbow_angle_rad)
         except kin.KinematicsError as exc:
             # the path between two reachable poses left the workspace: stop there (joints kept)
             self.ik_failures += 1
@@ -689,7 +751,7 @@ class IiwaEmulator(Emulator):
         position = self.measured_position_m(now_ns)
         self._update_joints(position, now_ns)
         q = self.q
-        jac, gravity_Nm = jacobian_and_gravity(q)
+        jac, gravity_Nm = jacobian_and_gravity(q, self.kinematics)
         ext_torque_measured = external_torques_Nm(jac, self.contact_force_N) + self.bias_Nm
         if self.config.joint_torque_noise_Nm:
             ext_torque_measured = ext_torque_measured + self.noise_rng.normal(0.0, self.config.joint_torque_noise_Nm, 7)
@@ -751,6 +813,10 @@ class IiwaEmulator(Emulator):
             "socket_errors": self.socket_errors,
             "ik_failures": self.ik_failures,
             "ik_checks": self.ik_checks,
+            "hazards": self.hazards,
+            "largest_step_mm": round(self.largest_step_mm, 3),
+            "end_reason": self.end_reason,
+            "kinematics": self.kinematics.describe(),
             "bad_force_samples": self.bad_force_samples,
             "watchdog_remaining_s": None if remaining is None else round(remaining, 3),
             "position_m": [round(float(v), 6) for v in self.meas_position_m],
@@ -783,9 +849,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--servo", choices=sorted(SERVO_TAU_BY_MODE_S), default=None,
                         help="directservo (tau 20 ms) or smartservo (tau 2.5 ms)")
     parser.add_argument("--servo-tau-s", type=float, default=None, help="override the servo mode's lag")
-    parser.add_argument("--max-step-mm", type=float, default=None, help="refuse commands farther than this")
-    parser.add_argument("--force-noise-nm", dest="joint_torque_noise_Nm", type=float, default=None,
-                        help="std of the external joint torque noise (Nm), source of the wrench noise")
+    parser.add_argument("--robot-model", default=None, help=f"{' | '.join(kin.ROBOT_MODELS)} (default "
+                        f"{kin.DEFAULT_ROBOT_MODEL}): the robot's kinematics")
+    parser.add_argument("--flange", default=None, help=f"the robot's media flange: {' | '.join(kin.FLANGES)}")
+    parser.add_argument("--flange-offset-mm", type=float, default=None,
+                        help="instead of --flange: what the media flange adds to Sunrise's flange frame (mm)")
+    parser.add_argument("--hazard-step-mm", type=float, default=None,
+                        help="a destination step beyond this is executed and recorded as a hazard event (5 mm)")
+    parser.add_argument("--joint-torque-noise-nm", "--force-noise-nm", dest="joint_torque_noise_Nm", type=float,
+                        default=None, help="std of the external joint torque noise (Nm), source of the wrench "
+                                           "noise (0.3); the old spelling --force-noise-nm still works")
     parser.add_argument("--no-command-timeout-s", type=float, default=None,
                         help=f"watchdog (default {NO_COMMAND_TIMEOUT_S:g} s, as the robot application)")
     parser.add_argument("--seed", type=int, default=None,
@@ -795,7 +868,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 _FLAG_TO_KEY = ("bind", "command_port", "pc_address", "state_port", "profile", "state_period_s", "servo",
-                "servo_tau_s", "max_step_mm", "joint_torque_noise_Nm", "no_command_timeout_s", "seed")
+                "servo_tau_s", "robot_model", "flange", "flange_offset_mm", "hazard_step_mm",
+                "joint_torque_noise_Nm", "no_command_timeout_s", "seed")
 
 
 def config_from_args(args: argparse.Namespace) -> IiwaConfig:
@@ -822,7 +896,7 @@ def run(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m rcbench.emulators.iiwa",
                                      description="KUKA LBR iiwa emulator (Simulink-iiwa Cartesian interface)")
-    parser.add_argument("-v", "--verbose", action="store_true")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log debug output")
     add_arguments(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,

@@ -21,6 +21,7 @@ on Linux, get SIGTERM if the process that started them dies, so no emulator outl
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ctypes
 import importlib.util
 import math
@@ -32,17 +33,15 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 from rcbench.emulators.faults import add_fault_arguments, faults_from_args
 from rcbench.protocols.canbus import parse_channel_spec
 from rcbench.protocols.backplane import (
-    DEFAULT_BASE_PORT, DEFAULT_BENCH, EMULATOR_NAMES, BackplaneConfig, open_session,
+    DEFAULT_BASE_PORT, DEFAULT_BENCH, EMULATOR_ALIASES as ALIASES, EMULATOR_NAMES, BackplaneConfig, open_session,
 )
 
 MODULE_PREFIX = "rcbench.emulators."
-#: other names of an emulator on the command line: the world process keeps the plant's backplane name
-ALIASES = {"world": "plant"}
 STDERR_TAIL_CHARS = 2000
 STOP_GRACE_S = 10.0   # after a forwarded SIGINT/SIGTERM, how long the children get before SIGKILL
 
@@ -266,7 +265,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout-s", type=float, default=15.0, help="how long to wait for each to come up")
     parser.add_argument("--log-dir", type=Path, default=None,
                         help="where each emulator's log goes (default: a new temporary directory)")
-    parser.add_argument("--profile", default=None, help="iiwa: robot application profile (stock|fast)")
+    parser.add_argument("--profile", choices=("stock", "fast"), default=None,
+                        help="iiwa: robot application profile (stock: state every 36 ms, the default; fast: 4 ms)")
     parser.add_argument("--channel", default=None, help="crane: python-can channel spec")
     for name in EMULATOR_NAMES:
         parser.add_argument(f"--{name}-args", default="", metavar="ARGS",
@@ -308,7 +308,34 @@ def extra_args_from_cli(args: argparse.Namespace, names: list[str]) -> dict[str,
     return extra
 
 
-def run(args: argparse.Namespace) -> int:
+def _supervise(emulators: "EmulatorSet", stop_signal: list[int]) -> None:
+    """Until every emulator has exited: forward the first stop signal once, kill after the grace period
+    (or a second signal), and print each exit as it happens."""
+    reported: set[str] = set()
+    forwarded_at: float | None = None
+    while True:
+        if stop_signal and forwarded_at is None:
+            emulators.send_signal(stop_signal[0])    # forward once; the children shut down cleanly
+            forwarded_at = time.monotonic()
+        elif forwarded_at is not None and (len(stop_signal) > 1 or
+                                           time.monotonic() - forwarded_at > STOP_GRACE_S):
+            print("emulators did not stop in time (or second signal): killing", file=sys.stderr)
+            emulators.stop(timeout_s=0.0)
+        codes = emulators.exit_codes()
+        for name, code in codes.items():
+            if code is not None and name not in reported:
+                reported.add(name)
+                print(f"{name}: exited with code {code}", flush=True)
+        if all(code is not None for code in codes.values()):
+            break
+        time.sleep(0.1)
+
+
+def run(args: argparse.Namespace,
+        observe: Callable[[BackplaneConfig], contextlib.AbstractContextManager] | None = None) -> int:
+    """Start the emulators, supervise them until they exit.  ``observe(backplane)``: a context entered
+    once every emulator is alive and left when they have exited (the harness's recorder for
+    ``rcbench emulate --live``: the emulators never import the harness)."""
     if not (math.isfinite(args.timeout_s) and args.timeout_s > 0):
         raise ValueError(f"--timeout-s: a finite number > 0 s, got {args.timeout_s}")
     if args.channel is not None:
@@ -333,24 +360,8 @@ def run(args: argparse.Namespace) -> int:
         for name in names:
             print(f"{name}: alive (pid {emulators.pid(name)}, bench {backplane.bench}, "
                   f"log {emulators.log_path(name)})", flush=True)
-        reported: set[str] = set()
-        forwarded_at: float | None = None
-        while True:
-            if stop_signal and forwarded_at is None:
-                emulators.send_signal(stop_signal[0])    # forward once; the children shut down cleanly
-                forwarded_at = time.monotonic()
-            elif forwarded_at is not None and (len(stop_signal) > 1 or
-                                               time.monotonic() - forwarded_at > STOP_GRACE_S):
-                print("emulators did not stop in time (or second signal): killing", file=sys.stderr)
-                emulators.stop(timeout_s=0.0)
-            codes = emulators.exit_codes()
-            for name, code in codes.items():
-                if code is not None and name not in reported:
-                    reported.add(name)
-                    print(f"{name}: exited with code {code}", flush=True)
-            if all(code is not None for code in codes.values()):
-                break
-            time.sleep(0.1)
+        with observe(backplane) if observe is not None else contextlib.nullcontext():
+            _supervise(emulators, stop_signal)
         codes = emulators.stop()
         return max((abs(c) for c in codes.values() if c is not None), default=0)
     finally:

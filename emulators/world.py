@@ -69,7 +69,7 @@ DRAIN_MAX_NS = 10_000_000
 
 #: fault settings that have no meaning for the world (it has no wire and no sensor)
 _NOT_APPLICABLE_FAULTS = ("loss_pct", "delay_s", "jitter_s", "duplicate_pct", "force_noise_N",
-                          "force_bias_N", "force_spike_N", "force_spike_rate_hz", "estop")
+                          "force_bias_N", "force_spike_N", "force_spike_rate_hz", "estop", "local")
 
 
 # --- configuration -----------------------------------------------------------------------------------

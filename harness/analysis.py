@@ -42,7 +42,7 @@ _MSG_HEADER = 2 + 4 + 8 + 8            # channel id, sequence, log time, publish
 _REC_HEADER = 9                        # opcode + u64 length
 
 #: Topics decoded by default (what :func:`analyze` needs); every other topic is only counted.
-ANALYSIS_TOPICS = ("/control/cycle", "/control/timing", "/wire/udp/tx", "/wire/udp/rx", "/wire/can/tx",
+ANALYSIS_TOPICS = ("/control/cycle", "/control/timing", "/iiwa/command", "/wire/udp/tx", "/wire/udp/rx", "/wire/can/tx",
                    "/wire/can/rx", "/emulator/iiwa/wire_rx", "/emulator/crane/wire_rx", "/plant/truth",
                    "/plant/contact_force", "/trial", "/events", WITNESS_TOPIC)
 
@@ -509,9 +509,11 @@ def match_latency_ns(tx_t: np.ndarray, tx_digest: np.ndarray, rx_t: np.ndarray, 
     return out
 
 
-def _p99_ms(x_ns: np.ndarray, n_min: int, note: str = "") -> tuple[float | None, str]:
-    """p99 in ms, or None with "n/a: too few samples (n < N)": a percentile of too few samples is no figure."""
-    if len(x_ns) == 0:
+def _p99_ms(x_ns: np.ndarray, n_min: int, note: str = "", stream_recorded: bool = False) -> tuple[float | None, str]:
+    """p99 in ms, or None with "n/a: too few samples (n < N)": a percentile of too few samples is no figure.
+    None samples: "n/a" too where the recording holds the stream (``stream_recorded``: a trial stopped
+    within its first cycles has none of it), else not measured (a missing stream fails its criterion)."""
+    if len(x_ns) == 0 and not stream_recorded:
         return None, note                   # not measured at all: judged as such by _criterion
     if len(x_ns) < n_min:
         return None, f"n/a: too few samples (n = {len(x_ns)} < {n_min})" + (f"; {note}" if note else "")
@@ -695,6 +697,18 @@ def _criterion(name: str, measured: float | None, limit: Limit, note: str = "",
     return CriterionResult(name, measured, lim, limit.comparator, unit, passed, limit.source, note, CRITERIA[name][2])
 
 
+def _largest_command_step_mm(rec: Recording, a: int, b: int) -> tuple[float | None, str]:
+    """The largest distance between two consecutive pose commands sent in [a, b] (mm): the robot
+    executes any destination, so this is what stands between the controllers and a jump."""
+    cmd = rec.array("/iiwa/command")
+    cmd = cmd[_window(rec.column("/iiwa/command", "t_ns"), a, b)]
+    if len(cmd) < 2:
+        return None, "fewer than 2 pose commands recorded"
+    p = np.column_stack((cmd["x_m"], cmd["y_m"], cmd["z_m"]))
+    steps_mm = np.linalg.norm(np.diff(p, axis=0), axis=1) * 1000.0
+    return float(steps_mm.max()), f"over {len(cmd)} commands"
+
+
 def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: _Derived,
                    attempt: int = 1) -> TrialResult:
     a, b = seg["start"], seg["end"]
@@ -743,6 +757,7 @@ def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: 
         measured["residual_sway_deg"] = (float(np.degrees(np.max(np.abs(sway - np.polyval(coef, x))))), how)
     else:
         measured["residual_sway_deg"] = (None, "")
+    measured["robot_command_step_max_mm"] = _largest_command_step_mm(rec, a, b)
     watchdog = (cyc["crane_faults"] & rs.CRANE_FAULT_BITS["watchdog"]) != 0
     measured["watchdog_trips"] = (float(_edges(watchdog)) if len(cyc) else None, "")
     an = suite.analysis
@@ -754,17 +769,19 @@ def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: 
     n_min = suite.analysis.min_samples
     loop = loop_timing(tim, int(round(suite.period_s * 1e9)))
     measured["loop_overruns"] = (float(loop.overruns) if len(tim) else None, loop.overrun_note())
-    measured["wake_error_p99_ms"] = _p99_ms(loop.wake_error_ns, n_min)
+    measured["wake_error_p99_ms"] = _p99_ms(loop.wake_error_ns, n_min, stream_recorded=len(tim_all) > 0)
     sl = _window(d.udp_tx_t, a, b)
     lat = d.udp_lat[sl]
     measured["udp_latency_p99_ms"] = _p99_ms(lat[lat >= 0], n_min, f"{np.count_nonzero(lat >= 0)} of {len(lat)} "
-                                                                   f"commands matched" if len(lat) else "")
+                                                                   f"commands matched" if len(lat) else "",
+                                             stream_recorded=len(d.udp_tx_t) > 0)
     sl = _window(d.can_tx_t, a, b)
     lat = d.can_lat[sl]
     measured["can_latency_p99_ms"] = _p99_ms(lat[lat >= 0], n_min, f"{np.count_nonzero(lat >= 0)} of {len(lat)} "
-                                                                   f"frames matched" if len(lat) else "")
+                                                                   f"frames matched" if len(lat) else "",
+                                             stream_recorded=len(d.can_tx_t) > 0)
     f2c = d.f2c_lat[sl]
-    measured["force_to_crane_p99_ms"] = _p99_ms(f2c[f2c >= 0], n_min)
+    measured["force_to_crane_p99_ms"] = _p99_ms(f2c[f2c >= 0], n_min, stream_recorded=len(d.can_tx_t) > 0)
     rx_all_t = rec.column("/wire/udp/rx", "t_ns")
     rx_t = rx_all_t[_window(rx_all_t, a, b)]
     if len(rx_t) >= 3:
@@ -772,7 +789,7 @@ def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: 
         measured["state_jitter_p99_ms"] = _p99_ms(np.abs(ia - np.median(ia)), n_min,
                                                   f"median inter-arrival {np.median(ia) / 1e6:.2f} ms")
     else:
-        measured["state_jitter_p99_ms"] = _p99_ms(np.zeros(0), n_min)
+        measured["state_jitter_p99_ms"] = _p99_ms(np.zeros(0), n_min, stream_recorded=len(rx_all_t) > 0)
     measured.update(witness_criteria(rec.json.get(WITNESS_TOPIC, []), a, b, int(suite.analysis.witness_window_s * 1e9)))
     stop = seg["outcome"].get("stop_reason") if seg["outcome"] else None
     sup_codes = cyc["supervisor"][cyc["supervisor"] != 0]

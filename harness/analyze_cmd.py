@@ -35,11 +35,32 @@ def report_dir(path: Path, out: Path | None, run: int | None) -> Path:
 
 
 def _analyze_one(path: Path, suite_path: Path | None) -> tuple:
+    from rcbench.harness import recording_schema as rs
     from rcbench.harness.suite import load_suite
 
+    suite = load_suite(suite_path) if suite_path else None     # a bad suite is named first
     rec = load_recording(path)
-    suite = load_suite(suite_path) if suite_path else None
+    no_trials = "/trial" not in rec.topics and not rec.trial_records()   # `rcbench trials` registers it first
+    if no_trials and not rec.truncated:
+        raise RecordingError(f"no trial records in {path}: a `rcbench simulate` recording? analyze judges "
+                             f"`rcbench trials` recordings")
+    if suite is None and rs.SUITE_ATTACHMENT not in rec.attachments:
+        raise RecordingError(f"{path}: no {rs.SUITE_ATTACHMENT} attachment, so no limits to judge against "
+                             f"(pass one with --suite FILE)")
+    if no_trials:
+        raise RecordingError(f"no trial records in {path}: the file is truncated before them")
     return rec, analyze(rec, suite)
+
+
+def _check_out_dirs(paths: list[Path], out: Path | None, no_report: bool) -> None:
+    """Every report folder must be a folder (or not exist yet): checked before any file is analysed."""
+    if no_report:
+        return
+    from rcbench.harness.export_cmd import check_output_folder
+
+    flag = "--out" if out is not None else "report folder (another with --out DIR, or --no-report)"
+    for k, path in enumerate(paths, start=1):
+        check_output_folder(flag, report_dir(path, out, k if len(paths) == 2 else None))
 
 
 def print_tables(result: SuiteResult, path: Path) -> None:
@@ -110,15 +131,23 @@ def comparison_table(a: SuiteResult, b: SuiteResult, pa: Path, pb: Path):
     table = Table(title=f"{pa} (1) vs {pb} (2)", title_justify="left")
     for col in ("trial", "criterion", "limit", "run 1", "run 2", "change"):
         table.add_column(col, no_wrap=True)
+    at = {name: {c.name: c for c in t.criteria} for name, t in _deciding_attempts(a).items()}
     bt = {name: {c.name: c for c in t.criteria} for name, t in _deciding_attempts(b).items()}
-    for name, t in _deciding_attempts(a).items():
-        for c in t.criteria:
-            other = bt.get(name, {}).get(c.name)
-            lim = f"[{c.limit[0]:g}, {c.limit[1]:g}]" if isinstance(c.limit, tuple) else f"{c.limit:g}"
+    # every trial and criterion of either run: run 1's order, then what only run 2 has
+    for name in dict.fromkeys([*at, *bt]):
+        ca, cb = at.get(name, {}), bt.get(name, {})
+        for crit in dict.fromkeys([*ca, *cb]):
+            c, other = ca.get(crit), cb.get(crit)
+            ref = c if c is not None else other
+            lim = f"[{ref.limit[0]:g}, {ref.limit[1]:g}]" if isinstance(ref.limit, tuple) else f"{ref.limit:g}"
+            if c is not None and other is not None and other.limit != c.limit:
+                lim2 = (f"[{other.limit[0]:g}, {other.limit[1]:g}]" if isinstance(other.limit, tuple)
+                        else f"{other.limit:g}")
+                lim = f"{lim} (2: {other.comparator} {lim2})"
             change = ""
-            if other is not None and c.measured is not None and other.measured is not None:
+            if c is not None and other is not None and c.measured is not None and other.measured is not None:
                 change = f"{other.measured - c.measured:+.3g}"
-            table.add_row(name, c.name, f"{c.comparator} {lim}", _criterion_cell(c), _criterion_cell(other), change)
+            table.add_row(name, crit, f"{ref.comparator} {lim}", _criterion_cell(c), _criterion_cell(other), change)
     return table
 
 
@@ -130,7 +159,8 @@ def _print_comparison(a: SuiteResult, b: SuiteResult, pa: Path, pb: Path) -> Non
 def run(args: argparse.Namespace) -> int:
     if len(args.files) > 2:
         raise ValueError("give one recording, or two to compare")
-    results = []
+    _check_out_dirs([Path(f) for f in args.files], args.out, args.no_report)
+    results, written = [], []
     for k, f in enumerate(args.files, start=1):
         path = Path(f)
         try:
@@ -142,13 +172,19 @@ def run(args: argparse.Namespace) -> int:
         if not args.no_report:
             from rcbench.harness.report import write_report
 
-            write_report(result, rec, report_dir(path, args.out, k if len(args.files) == 2 else None))
+            written.append(report_dir(path, args.out, k if len(args.files) == 2 else None))
+            write_report(result, rec, written[-1])
     if args.json:
-        body = {str(p): r.to_dict() for p, _, r in results}
-        print(json.dumps(body if len(results) > 1 else next(iter(body.values())), indent=2, default=str))
+        if len(results) == 1:
+            body = results[0][2].to_dict()
+        else:   # keyed by run (the same file may be given twice), each with its path
+            body = {f"run{k}": {"path": str(p), **r.to_dict()} for k, (p, _, r) in enumerate(results, start=1)}
+        print(json.dumps(body, indent=2, default=str))
     elif len(results) == 1:
         print_tables(results[0][2], results[0][0])
     else:
         _print_comparison(results[0][2], results[1][2], results[0][0], results[1][0])
+    for d in written:           # stderr: --json's stdout stays one JSON document
+        print(f"wrote the report to {d}/ (report.html, report.md, junit.xml)", file=sys.stderr)
     codes = [r.exit_code() for _, _, r in results]
     return 1 if 1 in codes else max(codes)

@@ -19,7 +19,7 @@ from rcbench.harness.provenance import VersionAction
 COMMANDS: dict[str, tuple[str, str]] = {
     "design": ("rcbench.harness.design_cmd", "admittance design maths: the paper's examples or any parameter set"),
     "simulate": ("rcbench.harness.simulate", "offline simulation of the paper (section IV-A) and the experiment"),
-    "emulate": ("rcbench.emulators.launcher", "start the iiwa, crane PLC and plant emulators"),
+    "emulate": ("rcbench.harness.emulate_cmd", "start the iiwa, crane PLC and world emulators (--live: to Foxglove)"),
     "fault": ("rcbench.emulators.fault_cmd", "set fault injection on a running emulator over Zenoh"),
     "trials": ("rcbench.harness.trials", "run the acceptance trial suite (emulators or real hardware)"),
     "analyze": ("rcbench.harness.analyze_cmd", "metrics, figures and verdicts from MCAP recordings"),
@@ -58,12 +58,35 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     return parser
 
 
+def parse(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.Namespace:
+    """``parser.parse_args(argv)``, but a sub-command's options may stand between its positional
+    arguments (``rcbench fault crane --timeout-s 5 estop=true``, ``rcbench analyze A.mcap --no-report
+    B.mcap``): what the first pass leaves is parsed again by the sub-command's parser, intermixed."""
+    args, extras = parser.parse_known_args(argv)
+    command = getattr(args, "command", None)
+    if not extras or command is None:
+        return parser.parse_args(argv)          # no leftovers, or no sub-command: argparse's own errors
+    at = argv.index(command)
+    if any(x in argv[:at] for x in extras):     # unknown before the sub-command: argparse's own error
+        return parser.parse_args(argv)
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    # what was given before the sub-command (-v); the sub-command's own values are parsed afresh
+    top = argparse.Namespace(**{a.dest: getattr(args, a.dest) for a in parser._actions
+                                if a is not sub and hasattr(args, a.dest)}, command=command)
+    try:
+        return sub.choices[command].parse_intermixed_args(argv[at + 1:], namespace=top)
+    except TypeError:                           # a parser that cannot be intermixed: argparse's error
+        return parser.parse_args(argv)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser(argv)
-    args = parser.parse_args(argv)
+    args = parse(parser, argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    for chatty in ("matplotlib", "PIL", "asyncio"):     # -v is for rcbench's own debug output
+        logging.getLogger(chatty).setLevel(logging.WARNING)
     if not getattr(args, "command", None):
         parser.print_help()
         return 2

@@ -4,7 +4,14 @@ a real PLC, given a channel spec.
 * :meth:`CraneClient.send_command` converts m/s to 0.01 % of the configured rated speeds, refuses
   non-finite input (``ValueError``), saturates at +-100 % (so a correct controller never trips the
   PLC's over-speed flag), advances the alive counter, seals the CRC and sends.  It returns a
-  :class:`SentFrame` (monotonic send stamp and raw bytes) for the recorder.
+  :class:`SentFrame` (monotonic send stamp and raw bytes) for the recorder.  The control bits are the
+  PLC's (DBC 2.0): ``enable`` (dead-man, level), ``run`` (level; its rising edge starts) and
+  ``fault_reset`` (edge).  The PLC accepts an Enable, Run or FaultReset edge only with zero speed
+  references: start with Enable at zero speed, then Run at zero speed (the harness's start-up
+  handshake, :meth:`rcbench.harness.runtime.ControlRuntime.start_crane`); clear a latched fault with a
+  FaultReset pulse at zero speed.
+* :func:`interface_problems`: what in a status forbids commanding the PLC (Local mode, another
+  interface version), for the dry-run and the connect check.
 * :meth:`CraneClient.poll` drains received frames without blocking: its own echoed commands are
   skipped (udp_multicast echoes), status and position frames are decoded, bad frames (length, CRC,
   unknown state, stale counter, unknown id) are counted and returned with their ``error`` for the
@@ -78,6 +85,21 @@ class ReceivedFrame:
     error: str | None = None
 
 
+def interface_problems(status: CraneStatus) -> list[str]:
+    """Why this PLC must not be commanded, judged from one status frame (empty: nothing forbids it)."""
+    problems = []
+    if status.interface_version != proto.INTERFACE_VERSION:
+        seen = ("0 (a version-1 PLC: one Enable bit, no Run, FaultReset or Remote)"
+                if status.interface_version == 0 else str(status.interface_version))
+        problems.append(f"the PLC speaks interface version {seen}; this harness speaks version "
+                        f"{proto.INTERFACE_VERSION} ({proto.load_dbc().version}): give the PLC programmer "
+                        f"protocols/crane.dbc")
+        return problems             # its other bits mean something else (a version-1 PLC sends 0 there)
+    if not status.remote:
+        problems.append("the PLC is in Local mode (Remote = 0): switch it to Remote at the panel")
+    return problems
+
+
 class CraneClient:
     """Controller end of the crane CAN interface.  ``rated_speeds`` must match the PLC's."""
 
@@ -136,14 +158,15 @@ class CraneClient:
         return (refs[0], refs[1], refs[2]), saturated
 
     def send_command(self, v_trolley_mps: float, v_bridge_mps: float = 0.0, v_hoist_mps: float = 0.0,
-                     enable: bool = True) -> SentFrame:
-        """Send one CraneCommand.  Raises ``ValueError`` (and sends nothing) on non-finite speeds;
-        python-can's ``CanOperationError`` if the bus refuses the frame."""
+                     enable: bool = True, run: bool = False, fault_reset: bool = False) -> SentFrame:
+        """Send one CraneCommand (Run only when asked: nothing starts by default).  Raises ``ValueError`` (and sends nothing) on non-finite speeds; python-can's
+        ``CanOperationError`` if the bus refuses the frame."""
         import can
 
         refs, saturated = self.command_refs(v_trolley_mps, v_bridge_mps, v_hoist_mps)
         counter = self.counter
-        data = proto.encode_command(*refs, enable=bool(enable), counter=counter)
+        data = proto.encode_command(*refs, enable=bool(enable), counter=counter, run=bool(run),
+                                    fault_reset=bool(fault_reset))
         msg = can.Message(arbitration_id=proto.COMMAND_ID, data=data, is_extended_id=False)
         t_ns = time.monotonic_ns()
         self.bus.send(msg)
@@ -153,13 +176,15 @@ class CraneClient:
             self.counters["tx_saturated"] += 1
         return SentFrame(t_ns, proto.COMMAND_ID, data, counter)
 
-    def send_robot_x(self, v_x_mps: float, enable: bool = True) -> SentFrame:
+    def send_robot_x(self, v_x_mps: float, enable: bool = True, run: bool = False,
+                     fault_reset: bool = False) -> SentFrame:
         """Send one CraneCommand moving the mapped axis at ``v_x_mps`` along the robot's x (others zero)."""
         if isinstance(v_x_mps, bool) or not isinstance(v_x_mps, (int, float)) or not math.isfinite(v_x_mps):
             raise ValueError(f"crane speed command along the robot's x must be a finite number (m/s), got {v_x_mps!r}")
         speeds = {f"v_{axis}_mps": 0.0 for axis in proto.AXES}
         speeds[f"v_{self.robot_x.axis}_mps"] = self.robot_x.sign * float(v_x_mps)
-        return self.send_command(speeds.pop("v_trolley_mps"), enable=enable, **speeds)
+        return self.send_command(speeds.pop("v_trolley_mps"), enable=enable, run=run, fault_reset=fault_reset,
+                                 **speeds)
 
     # --- receive ----------------------------------------------------------------------------
     def poll(self) -> list[ReceivedFrame]:

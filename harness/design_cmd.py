@@ -219,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
         result["paper_examples"] = examples["rows"]
     if args.json:
         print(json.dumps(result, indent=2, default=str))
-        return 0 if result["two_mass"]["stable"] and result["robot"]["stable"] else 1
+        return _exit_code(result)
 
     if not custom:
         table = Table(title="The paper's numerical examples (section III)")
@@ -248,4 +248,12 @@ def run(args: argparse.Namespace) -> int:
         console.print(f"Euler at dt = {args.dt * 1e3:g} ms, {name} admittance: 1 - max|z| = {margin:.4f} -> {verdict}{warn}")
     if figure:
         console.print(f"wrote {figure}")
-    return 0 if t["stable"] and r["stable"] else 1
+    return _exit_code(result)
+
+
+def _exit_code(result: dict) -> int:
+    """1 if the design is unstable: in continuous time (the robot loop, the two-mass system) or as it runs,
+    discretised with Euler at ``--dt`` (either admittance)."""
+    stable = (result["two_mass"]["stable"] and result["robot"]["stable"]
+              and result["robot"]["euler_margin"] > 0 and result["crane"]["euler_margin"] > 0)
+    return 0 if stable else 1

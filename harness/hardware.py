@@ -17,9 +17,9 @@ its robot and PLC are known (iiwa 14 R820, no media flange; trolley = robot +x; 
 speeds).
 
 The dry-run connects, reads robot states and PLC status for a moment (it sends nothing on either
-wire), runs the connect-time kinematics check, the PLC handshake checks and the bench file's
-completeness, prints every check as a checklist (not only the first failure) and what it would
-command.
+wire), runs the connect-time kinematics check, the PLC handshake checks (interface version, Remote,
+DriveReady, no fault) and the bench file's completeness, prints every check as a checklist (not only
+the first failure) and what it would command.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from rcbench.controllers import kinematics as kin
-from rcbench.harness.crane_client import EMULATOR_AXIS_MAPPING, AxisMapping
+from rcbench.harness.crane_client import EMULATOR_AXIS_MAPPING, AxisMapping, interface_problems
 from rcbench.harness.suite import (SuiteError, _int, _loads, _no_unknown, _number, _read_text, _string,
                                    _table)
 from rcbench.protocols import crane as crane_proto
@@ -232,23 +232,29 @@ def plc_checks(crane, listen_s: float) -> list[Check]:
               Check("PLC position feedback", crane.latest_position is not None,
                     "all axes reported" if crane.latest_position is not None else "no complete position feedback")]
     if status is None:
-        checks.append(Check("PLC ready", False, "no status"))
+        for name in ("PLC interface version", "PLC in Remote", "PLC DriveReady", "PLC ready"):
+            checks.append(Check(name, False, "no status"))
         return checks
-    remote = getattr(status, "remote", None)
-    if remote is not None:
-        checks.append(Check("PLC remote", bool(remote), "Remote" if remote else
-                            "the PLC is in Local mode: switch it to Remote at the panel"))
+    version_ok = status.interface_version == crane_proto.INTERFACE_VERSION
+    checks.append(Check("PLC interface version", version_ok,
+                        f"version {status.interface_version} ({crane_proto.load_dbc().version})" if version_ok
+                        else next(p for p in interface_problems(status) if "interface version" in p)))
+    if not version_ok:              # another version's bits say something else: not judged
+        for name in ("PLC in Remote", "PLC DriveReady"):
+            checks.append(Check(name, False, "not reported by this interface version"))
+    else:
+        checks.append(Check("PLC in Remote", status.remote, "Remote" if status.remote else
+                            "the PLC is in Local mode (Remote = 0): switch it to Remote at the panel"))
+        checks.append(Check("PLC DriveReady", status.drive_ready, "drives powered and healthy"
+                            if status.drive_ready else "DriveReady = 0: the drives are off, booting or faulted"))
     state = crane_proto.CraneState(status.state)
     faults = status.faults
-    ready = state in (crane_proto.CraneState.READY, crane_proto.CraneState.REMOTE_ACTIVE) and not faults
+    ready = state in (crane_proto.CraneState.READY, crane_proto.CraneState.ENABLED,
+                      crane_proto.CraneState.REMOTE_ACTIVE) and not faults
     detail = f"state {state.name}, faults {faults.name if faults else 'none'}"
     if faults & (crane_proto.FaultBits.WATCHDOG | crane_proto.FaultBits.ESTOP):
-        detail += " (latched: clear the cause, then Enable low and high)"
-    for flag in ("drive_ready", "brake_released"):
-        value = getattr(status, flag, None)
-        if value is not None:
-            detail += f", {flag} {bool(value)}"
-            ready = ready and (bool(value) or flag == "brake_released")
+        detail += " (latched: clear the cause, then a FaultReset pulse with Enable high and zero speed)"
+    detail += f", brake {'released' if status.brake_released else 'closed'}"
     checks.append(Check("PLC ready", ready, detail))
     return checks
 

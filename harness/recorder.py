@@ -61,6 +61,9 @@ _CYCLE_SIZE = rs.CONTROL_CYCLE.size + 10
 _TIMING_SIZE = rs.CONTROL_TIMING.size + 10
 BATCH_MAX_AGE_NS = 20_000_000         # a batch whose first frame is older than this is shipped
 DRIFT_WARN_NS = 1_000_000             # wall clock vs monotonic drift reported as an event beyond this
+#: a batched sample's own stamp is its log time if within this of the batch's arrival (else the arrival:
+#: a sample from another clock, or a corrupt one, never moves a message far on the timeline)
+BATCH_STAMP_WINDOW_NS = 5_000_000_000
 
 
 @dataclass
@@ -571,8 +574,13 @@ class _Writer:
         elif topic.layout is not None and len(payload) != topic.layout.size:
             size = topic.layout.size
             if payload and len(payload) % size == 0:     # a batch (backplane.SampleBatch): one message each
+                # each at its own time (its t_ns field, the source's CLOCK_MONOTONIC), not the batch's
+                # arrival: on Foxglove's timeline the samples of a 50 ms batch do not pile up at its end
+                stamped = topic.layout.fields[0] == ("t_ns", "q")
                 for i in range(0, len(payload), size):
-                    self.write(topic_name, t_ns, payload[i:i + size])
+                    sample = payload[i:i + size]
+                    own_ns = struct.unpack_from("<q", sample)[0] if stamped else t_ns
+                    self.write(topic_name, own_ns if abs(own_ns - t_ns) < BATCH_STAMP_WINDOW_NS else t_ns, sample)
                 return
             self.zenoh_mismatched += 1
             topic_name, payload = "/zenoh/other", rs.encode_raw(key, payload)

@@ -175,11 +175,16 @@ def _raw(name: str) -> Topic:
 
 
 def _emulator_topics(emulator: str) -> list[Topic]:
+    """An emulator's topics; only a device (iiwa, crane) has a wire, and its truth as a raw blob (the
+    world's truth is ``/plant/truth``)."""
     base = f"/emulator/{emulator}"
-    return [
+    device = [
         _ros1(f"{base}/wire_rx", "rcbench/WireEvent", WIRE_EVENT),
         _ros1(f"{base}/wire_tx", "rcbench/WireEvent", WIRE_EVENT),
         _raw(f"{base}/truth"),
+    ] if emulator != "plant" else []
+    return [
+        *device,
         _json(f"{base}/status", STATUS_SCHEMA),
         _json(f"{base}/fault", STATUS_SCHEMA),
         _json(f"{base}/control", STATUS_SCHEMA),

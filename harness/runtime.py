@@ -13,6 +13,14 @@ Every cycle (absolute-deadline schedule, default 4 ms):
 
 On a supervisor stop the robot holds its last commanded pose and the crane is commanded to zero, then
 disabled; the trial's outcome names the reason.
+
+The crane PLC (DBC 2.0) has a dead-man Enable, a Run request and a FaultReset, and accepts an edge of
+any of them only at zero speed reference.  Every phase starts with the crane running: a latched fault
+is cleared by a FaultReset pulse at zero speed (:meth:`ControlRuntime.reenable_crane`), then the
+start-up handshake (:meth:`ControlRuntime.start_crane`): Enable at zero speed until the PLC shows
+ENABLED, then Run at zero speed until REMOTE_ACTIVE.  A PLC in Local mode, or of another interface
+version, is refused at connect (:class:`CranePlcRefused`), and the supervisor stops a phase whose
+crane is not running.
 """
 
 from __future__ import annotations
@@ -26,13 +34,23 @@ from typing import Callable, Protocol
 from rcbench.controllers.admittance import CraneAdmittance, RobotAdmittance
 from rcbench.controllers.limits import ForceFilter, VelocityLimiter
 from rcbench.controllers.trajectory import Trapezoid
+from rcbench.harness.crane_client import interface_problems
 from rcbench.harness.scheduler import REAL_CLOCK, Clock, CommandCadence, PeriodicScheduler, Wake, cycle_overrun_flags
 from rcbench.harness.suite import Suite, TrialSpec
 from rcbench.harness.supervisor import CycleInputs, Stop, Supervisor
-from rcbench.protocols.crane import STATUS_PERIOD_S, CraneState, FaultBits
+from rcbench.protocols.crane import COMMAND_PERIOD_S, STATUS_PERIOD_S, CraneState, FaultBits, crane_state_name
 
-#: the PLC faults that stay latched until an Enable edge at standstill
+#: the PLC faults that stay latched until a FaultReset edge at standstill
 LATCHED_FAULTS = FaultBits.WATCHDOG | FaultBits.ESTOP
+#: the start-up handshake gives each of its steps at most this long, and tries this often in all
+CRANE_START_STEP_S = 0.5
+CRANE_START_ATTEMPTS = 3
+#: ... after waiting at most this long for a booting PLC (OFF: an Enable edge then would be consumed)
+CRANE_BOOT_TIMEOUT_S = 10.0
+
+
+class CranePlcRefused(ConnectionError):
+    """The crane PLC must not be commanded (Local mode, another interface version): the message says why."""
 
 PROGRESS_PERIOD_S = 0.25
 VXR_BASELINE_NS = 30_000_000     # robot velocity from positions at least 30 ms apart
@@ -57,6 +75,8 @@ class Measurements:
     crane_state: int = 0
     crane_faults: int = 0
     crane_fault_names: str = ""
+    crane_remote: bool = True
+    crane_interlock: bool = False
     _state_history: deque = field(default_factory=lambda: deque(maxlen=32))   # (t_ns, x_m) of recent states
     _prev_crane: tuple[int, float] | None = None
 
@@ -174,6 +194,9 @@ class ControlRuntime:
         self.cycle = 0
         self.x_cmd_m = math.nan
         self.v_ac_sent = 0.0
+        # True once the start-up handshake brought the PLC to REMOTE_ACTIVE; False again after a safe
+        # stop or a fault reset -- the status read then may predate the change, so it is not asked
+        self.crane_running = False
         self._progress_cost_ns = 2_000_000    # until measured, assume a refresh costs 2 ms
 
     # --- connection ---------------------------------------------------------------------------------
@@ -188,13 +211,16 @@ class ControlRuntime:
                 time.sleep(0.005)
                 continue
             self.iiwa.check_held_pose()   # before anything is sent to either device
-            self._send_crane(0.0, enable=True)
+            self._send_crane(0.0, enable=False, run=False)     # zero, Enable low: arms the Enable edge
             time.sleep(0.01)
         else:
             missing = [n for n, ok in (("robot state", self.iiwa.latest is not None),
                                        ("crane status", self.m.last_crane_status_ns is not None)) if not ok]
             raise ConnectionError(f"no {' and no '.join(missing)} within {timeout_s:g} s")
         self.iiwa.check_held_pose()       # refuses (naming the misconfiguration) before any robot datagram
+        problems = interface_problems(self.crane.latest_status)
+        if problems:                      # e.g. Local mode: refused before any robot datagram, crane not enabled
+            raise CranePlcRefused("refusing to command the crane: " + "; ".join(problems))
         self.iiwa.reset_increments()      # start pose = FK of the measured joints
         self.x_cmd_m = self.iiwa.commanded_pose().position_m[0]
         first = self.hold(0.0, "first datagram")   # the held pose, through the limiter and the supervisor
@@ -232,6 +258,8 @@ class ControlRuntime:
             # an earlier stop left the PLC's fault latched: every phase starts with it cleared (an ESTOP
             # still open stays latched, and the supervisor stops the phase naming it)
             self.reenable_crane()
+        if not self.m.crane_faults & LATCHED_FAULTS:
+            self.start_crane()            # nothing if running; if it does not start, the supervisor stops the phase
         dt = self.period_s
         supervisor = Supervisor(self.suite.supervisor, dt)
         scheduler = PeriodicScheduler(dt, self.spin_s, self.clock)
@@ -279,7 +307,8 @@ class ControlRuntime:
         x_next = self.x_cmd_m + v_cmd * dt_s
         dead = self.dead_emulators() if cycles % 10 == 0 else ()
         stop = supervisor.check(CycleInputs(now, m.force_N, v_cmd, x_next, v_crane, m.last_state_ns,
-                                            m.last_crane_status_ns, m.crane_faults, m.crane_fault_names, dead))
+                                            m.last_crane_status_ns, m.crane_faults, m.crane_fault_names, dead,
+                                            m.crane_state, m.crane_remote, m.crane_interlock))
         if stop is None:
             self._unsent_dx_m += x_next - self.x_cmd_m
             self.x_cmd_m = x_next
@@ -288,7 +317,7 @@ class ControlRuntime:
                 self._record_udp_tx(self.iiwa.send_increment(self._unsent_dx_m))
                 self._unsent_dx_m = 0.0
             if self.crane_cadence.due(self.cycle):
-                self._send_crane(v_crane, enable=True)
+                self._send_crane(v_crane, enable=True, run=True)
                 self.v_ac_sent = v_crane
         else:
             v_cmd = 0.0
@@ -320,31 +349,83 @@ class ControlRuntime:
     def safe_stop(self, stop: Stop | None = None) -> None:
         """Robot holds its last commanded pose; crane to zero, then disabled (recorded, like every frame).
         Also the orderly end of a suite (``stop`` None)."""
+        running = self.crane_running      # Run stays as it was: a stop never gives the PLC a Run edge
         for _ in range(5):
             try:
                 self._record_udp_tx(self.iiwa.hold())
             except OSError:
                 pass
-            self._send_crane(0.0, enable=True)
+            self._send_crane(0.0, enable=True, run=running)
             time.sleep(self.suite.crane_command_period_s)
-        self._send_crane(0.0, enable=False)
+        self._send_crane(0.0, enable=False, run=False)
         self.v_ac_sent = 0.0
+        self.crane_running = False
 
     def reenable_crane(self, timeout_s: float = 5.0) -> None:
-        """An enable edge (low, then high) clears a latched PLC fault -- once the crane stands still: a PLC
-        that is still stopping ignores the edge (and the fault stays latched), so Enable stays low until
-        the status leaves STOPPING (or ``timeout_s``); then high until a status frame shows the fault
-        cleared (at most 10 status periods), so the next phase never judges the frame from before it.
-        Each wait starts with a few status periods: the status read just after the change may predate it."""
-        self._feed_crane(False, lambda: self.m.crane_state != CraneState.STOPPING, 3 * STATUS_PERIOD_S, timeout_s)
+        """A FaultReset pulse at zero speed (Enable high, Run low) clears a latched PLC fault -- once the
+        crane stands still: a PLC that is still stopping ignores the edge (and the fault stays latched), so
+        the pulse waits until the status leaves STOPPING (or ``timeout_s``); it is held for two command
+        periods, then released until a status frame shows the fault cleared (at most 10 status periods),
+        so the next phase never judges the frame from before it.  The PLC is then ENABLED (not running):
+        :meth:`start_crane` gives the Run edge.  Each wait starts with a few status periods: the status
+        read just after the change may predate it."""
+        self.crane_running = False
+        self._feed_crane(True, lambda: self.m.crane_state != CraneState.STOPPING, 3 * STATUS_PERIOD_S, timeout_s)
+        self._feed_crane(True, lambda: True, 2 * COMMAND_PERIOD_S, 2 * COMMAND_PERIOD_S, reset=True)
         self._feed_crane(True, lambda: not self.m.crane_faults, 2 * STATUS_PERIOD_S, 10 * STATUS_PERIOD_S)
 
-    def _feed_crane(self, enable: bool, done: Callable[[], bool], min_s: float, max_s: float) -> None:
-        """Zero speed with ``enable`` at the command period, the status read each time, until ``done()``
-        after at least ``min_s`` (or ``max_s``)."""
+    def start_crane(self, step_timeout_s: float = CRANE_START_STEP_S, attempts: int = CRANE_START_ATTEMPTS) -> bool:
+        """The PLC's start-up handshake, at zero speed reference throughout (after its boot, if it is OFF):
+        Enable low until the PLC is
+        READY (at least three command periods, so that Enable has an edge; skipped when it is ENABLED
+        already), Enable high until it shows ENABLED, Run low for two command periods (so that Run has an
+        edge), then Run high until it shows REMOTE_ACTIVE.  A step that times out (frames lost) is tried
+        again, ``attempts`` times in all; a PLC in Local, or one whose status is stale (a cut link, a
+        dead PLC), is not.  True if the crane runs; otherwise the
+        supervisor stops the phase naming the state.  A positive answer cannot come from a status older
+        than the step (the state it waits for is not the one before it), so those waits need no minimum
+        beyond a command period."""
+        if self.crane_running:            # started, and no stop or reset since
+            return True
+        m = self.m
+        stale_ns = int(self.suite.supervisor.crane_status_timeout_s * 1e9)
+
+        def stale() -> bool:
+            return m.last_crane_status_ns is None or time.monotonic_ns() - m.last_crane_status_ns > stale_ns
+
+        if m.crane_state == CraneState.OFF:
+            self._feed_crane(False, lambda: m.crane_state != CraneState.OFF or stale(), COMMAND_PERIOD_S,
+                             CRANE_BOOT_TIMEOUT_S)
+        for _ in range(attempts):
+            # never "running already" from the status alone: after a safe stop the latest status may
+            # still show REMOTE_ACTIVE from before the disable; the handshake is always gone through
+            if not m.crane_remote or stale():
+                break
+            if m.crane_state != CraneState.ENABLED:
+                self._feed_crane(False, lambda: m.crane_state == CraneState.READY, 3 * COMMAND_PERIOD_S,
+                                 step_timeout_s, run=False)
+                self._feed_crane(True, lambda: m.crane_state == CraneState.ENABLED, COMMAND_PERIOD_S,
+                                 step_timeout_s, run=False)
+                if m.crane_state != CraneState.ENABLED:
+                    continue
+            self._feed_crane(True, lambda: True, 2 * COMMAND_PERIOD_S, 2 * COMMAND_PERIOD_S, run=False)
+            self._feed_crane(True, lambda: m.crane_state == CraneState.REMOTE_ACTIVE, COMMAND_PERIOD_S,
+                             step_timeout_s, run=True)
+            if m.crane_state == CraneState.REMOTE_ACTIVE:
+                self.crane_running = True
+                return True
+        self.rec.event("error", f"crane PLC did not start: state {crane_state_name(m.crane_state)}"
+                       + ("" if m.crane_remote else ", Local")
+                       + (", zero-reference interlock" if m.crane_interlock else ""))
+        return False
+
+    def _feed_crane(self, enable: bool, done: Callable[[], bool], min_s: float, max_s: float, *,
+                    run: bool = False, reset: bool = False) -> None:
+        """Zero speed with ``enable``, ``run``, ``reset`` at the command period, the status read each time,
+        until ``done()`` after at least ``min_s`` (or ``max_s``)."""
         t0 = time.monotonic()
         while True:
-            self._send_crane(0.0, enable=enable)
+            self._send_crane(0.0, enable=enable, run=run, reset=reset)
             time.sleep(self.suite.crane_command_period_s)
             self._drain(time.monotonic_ns())
             waited_s = time.monotonic() - t0
@@ -382,6 +463,8 @@ class ControlRuntime:
             m.crane_state = int(status.state)
             m.crane_faults = int(status.faults)
             m.crane_fault_names = (status.faults.name or str(status.faults)) if status.faults else ""
+            m.crane_remote = bool(status.remote)
+            m.crane_interlock = bool(status.interlock_zero_ref)
         x_c = self.crane.latest_robot_x_m
         if x_c is not None and self.crane.latest_position_ns is not None:
             t_c = self.crane.latest_position_ns
@@ -393,9 +476,11 @@ class ControlRuntime:
                 m._prev_crane = (t_c, x_c)
             m.x_c_m = x_c
 
-    def _send_crane(self, v_mps: float, enable: bool) -> None:
-        sent = self.crane.send_robot_x(v_mps, enable=enable)
+    def _send_crane(self, v_mps: float, enable: bool, run: bool, reset: bool = False) -> None:
+        sent = self.crane.send_robot_x(v_mps, enable=enable, run=run, fault_reset=reset)
         self.rec.wire("/wire/can/tx", sent.t_ns, sent.can_id, sent.data)
 
     def _record_udp_tx(self, sent) -> None:
         self.rec.wire("/wire/udp/tx", sent.t_ns, self.iiwa.robot[1], sent.payload)
+
+

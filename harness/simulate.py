@@ -8,6 +8,7 @@ summary with the paper's claims beside the measured values.
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from dataclasses import replace
 from datetime import datetime
@@ -42,6 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 #: The command's groups of runs: the paper's 20 s scenario (Fig. 7), the velocity-control comparison,
 #: the experiment's trapezoids.
 GROUPS = ("paper", "comparison", "experiment")
+#: the longest step the command takes (a longer one would not resolve the 20 ms robot lag at all)
+MAX_DT_S = 1.0
 
 
 def run_all(dt_s: float = 0.004, method: str = "euler", groups: tuple[str, ...] = GROUPS) -> dict[str, SimResult]:
@@ -120,8 +123,18 @@ def run(args: argparse.Namespace) -> int:
     console = Console(width=None if Console().is_terminal else 140)
     out = args.out or Path("runs") / f"simulate-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
     groups = tuple(dict.fromkeys(args.only)) if args.only else GROUPS
+    if not (math.isfinite(args.dt) and 0.0 < args.dt <= MAX_DT_S):
+        raise ValueError(f"--dt: a step of more than 0 and at most {MAX_DT_S:g} s (the scenarios' dynamics "
+                         f"are 0.02-4 s), got {args.dt:g}")
     t0 = time.perf_counter()
-    runs = run_all(args.dt, args.method, groups)       # validates dt before anything is written
+    try:
+        runs = run_all(args.dt, args.method, groups)   # before anything is written
+    except ValueError as exc:
+        if "finite" not in str(exc):
+            raise
+        # a signal went to inf/NaN: the discretised loop is unstable at this step
+        raise ValueError(f"the simulation diverged at --dt {args.dt:g} s with --method {args.method} ({exc}): "
+                         "use a smaller --dt" + (" or --method tustin" if args.method == "euler" else "")) from None
     t_sim = time.perf_counter() - t0
     out.mkdir(parents=True, exist_ok=True)
     figures = write_figures(runs, out)

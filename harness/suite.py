@@ -47,6 +47,8 @@ CRITERIA: dict[str, tuple[str, str, CriterionKind]] = {
     "final_gap_m": ("m", "|x_r - x_c| at the end, relative to its value at rest before the motion", _C),
     "residual_sway_deg": ("deg", "sway oscillation about its trend over the last sway_window_s", _C),
     "watchdog_trips": ("count", "rising edges of the crane's watchdog fault", _C),
+    "robot_command_step_max_mm": ("mm", "largest distance between two consecutive pose commands sent (the robot "
+                                  "executes any destination)", _C),
     "contact_losses": ("count", "F < contact_threshold_N for >= contact_min_duration_s while v_xd > "
                                 "contact_speed_fraction of peak and model F > contact_gate_factor x threshold", _C),
     "loop_overruns": ("count", "control cycles whose work (wake -> commands sent, wall time) exceeded the period, "

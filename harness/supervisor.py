@@ -1,6 +1,7 @@
 """The safety supervisor (design.md §5): every cycle, before anything is sent, it checks the measured force,
 the commanded velocities and travel, the freshness of the robot state and of the crane status, the
-crane's faults and the emulators' liveliness.  The first violation stops the trial: its stop code and a
+crane's faults, that the crane PLC is running in Remote (REMOTE_ACTIVE: the harness starts every phase
+with the PLC's start-up handshake) and the emulators' liveliness.  The first violation stops the trial: its stop code and a
 sentence naming the measured value and the limit go into the verdict and the recording, followed by every
 other violation of the same cycle ("; also ..."), so that e.g. a controller hang that both starved the
 state stream and tripped the PLC watchdog names both.
@@ -14,6 +15,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 from rcbench.harness.suite import SupervisorLimits
+from rcbench.protocols.crane import CraneState, crane_state_name
 
 
 class StopCode(IntEnum):
@@ -52,6 +54,9 @@ class CycleInputs:
     crane_faults: int
     crane_fault_names: str = ""
     dead_emulators: tuple[str, ...] = ()
+    crane_state: int | None = None      # CraneState of the latest status (None: not judged)
+    crane_remote: bool = True
+    crane_interlock: bool = False       # the PLC's InterlockZeroRef
 
 
 class Supervisor:
@@ -103,3 +108,10 @@ class Supervisor:
                                                    f"(last {age})")
         if c.crane_faults:
             yield Stop(StopCode.CRANE_FAULT, f"crane PLC reports fault(s) {c.crane_fault_names or hex(c.crane_faults)}")
+        # (a PLC with a fault is not running either: the fault is the reason, named once)
+        if c.crane_state is not None and not c.crane_faults and (c.crane_state != CraneState.REMOTE_ACTIVE
+                                                               or not c.crane_remote):
+            state = crane_state_name(c.crane_state)
+            yield Stop(StopCode.CRANE_FAULT, f"crane PLC not running: state {state}"
+                       + ("" if c.crane_remote else ", in Local mode (switch it to Remote)")
+                       + (", its zero-reference interlock refused a start" if c.crane_interlock else ""))

@@ -303,7 +303,8 @@ class _RealStreams:
     def _plc_frames(self, t: int, x_c: float) -> None:
         c = self.crane
         status = c.encode_status(c.CraneStatus(c.CraneState.REMOTE_ACTIVE, c.FaultBits(0), c.LimitBits(0), 0, 0,
-                                               True, self.counter))
+                                               True, self.counter, run_active=True, remote=True, drive_ready=True,
+                                               brake_released=True, interface_version=c.INTERFACE_VERSION))
         frames = ((c.STATUS_ID, status), *c.encode_feedback(c.CranePosition(0.0, x_c * 1e3, 0.0, self.counter)))
         for j, (can_id, data) in enumerate(frames):
             sent = t + 20_000 * j
@@ -321,7 +322,7 @@ class _RealStreams:
 
     def _crane_command(self, t: int, v_ac: float) -> None:
         c = self.crane
-        frame = c.encode_command(0, int(round(v_ac / 0.5 * 1e4)), 0, True, self.counter)
+        frame = c.encode_command(0, int(round(v_ac / 0.5 * 1e4)), 0, True, self.counter, run=True)
         self.rec.can_tx(t, c.COMMAND_ID, frame)
         rx = t + 60_000
         self.rec.log("/emulator/crane/wire_rx", rx, WIRE_EVENT.pack(rx, c.COMMAND_ID, len(frame), payload_digest(frame), 0))

@@ -42,6 +42,8 @@ ROLE_PORT_OFFSET: dict[str, int] = {
 }
 
 EMULATOR_NAMES = ("plant", "iiwa", "crane")
+#: other names of an emulator on the command line: the world process keeps the plant's backplane name
+EMULATOR_ALIASES = {"world": "plant"}
 
 
 @dataclass(frozen=True)
@@ -82,6 +84,12 @@ class BackplaneConfig:
         return Keys(self.bench)
 
 
+#: how a process retries a peer that is not listening yet: Zenoh's default first retry after 1 s made a
+#: bench's processes find each other ~1.5 s after they were up (every start of every run); 50 ms, then
+#: doubling up to 1 s, for a peer that does not exist (a role not run) costs nothing measurable
+CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
+
+
 def open_session(config: BackplaneConfig, role: str | None):
     """Open a Zenoh session for a process of ``role`` (see :data:`ROLE_PORT_OFFSET`)."""
     import zenoh  # imported here so that pure-maths users of protocols/ need not load Zenoh
@@ -94,6 +102,7 @@ def open_session(config: BackplaneConfig, role: str | None):
             zconf.insert_json5(key, json.dumps(value))
         except zenoh.ZError as exc:     # e.g. a malformed --router endpoint: a configuration error
             raise ValueError(f"backplane configuration {key} = {value!r} rejected: {exc}") from None
+    zconf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
     return zenoh.open(zconf)
 
 

@@ -86,6 +86,12 @@ POSITION_RAW_MIN: int = -(1 << 23)
 POSITION_RAW_MAX: int = (1 << 23) - 1
 POSITION_LIMIT_M: float = POSITION_RAW_MAX * POSITION_SCALE_MM / 1000.0
 
+#: Major interface version: the major number of the DBC's VERSION string; the PLC sends it in every
+#: CraneStatus (InterfaceVersion).  0 in a status = a 1.x PLC (those bits were reserved zeros).
+INTERFACE_VERSION: int = int(_DB.version.rsplit(" ", 1)[-1].split(".")[0])
+INTERFACE_VERSION_MAX: int = (1 << _STATUS.get_signal_by_name("InterfaceVersion").length) - 1
+assert 1 <= INTERFACE_VERSION <= INTERFACE_VERSION_MAX, _DB.version
+
 CRC8_POLY = 0x1D
 CRC8_INIT = 0xFF
 CRC8_XOROUT = 0xFF
@@ -147,11 +153,22 @@ class CraneFrameError(ValueError):
 
 
 class CraneState(enum.IntEnum):
+    """The DBC's State value table.  ENABLED came with interface version 2 (hence its number)."""
+
     OFF = 0
     READY = 1
-    REMOTE_ACTIVE = 2
+    REMOTE_ACTIVE = 2     # running: brake released, speed references applied
     STOPPING = 3
     FAULT = 4
+    ENABLED = 5           # dead-man held, drives energised, brake closed: waiting for a Run edge
+
+
+def crane_state_name(state: int) -> str:
+    """The :class:`CraneState` name of a status value (the number itself if it is not one)."""
+    try:
+        return CraneState(state).name
+    except ValueError:
+        return str(state)
 
 
 class FaultBits(enum.IntFlag):
@@ -198,6 +215,16 @@ LIMIT_SIGNALS: dict[LimitBits, str] = {
     LimitBits.TROLLEY_MAX: "LimitTrolleyMax",
     LimitBits.HOIST_MIN: "LimitHoistMin",
     LimitBits.HOIST_MAX: "LimitHoistMax",
+}
+
+#: CraneStatus boolean field -> DBC signal (status byte 5).
+STATUS_FLAG_SIGNALS: dict[str, str] = {
+    "enable_active": "EnableActive",
+    "run_active": "RunActive",
+    "remote": "Remote",
+    "drive_ready": "DriveReady",
+    "brake_released": "BrakeReleased",
+    "interlock_zero_ref": "InterlockZeroRef",
 }
 
 
@@ -254,13 +281,16 @@ def clamp_ref(ref: int) -> tuple[int, bool]:
 
 @dataclass(frozen=True)
 class CraneCommand:
-    """Controller -> PLC.  Speed references in raw 0.01 % units (+-10000 = +-100 %)."""
+    """Controller -> PLC.  Speed references in raw 0.01 % units (+-10000 = +-100 %).  ``enable``: the
+    dead-man (level); ``run``: run request (level, rising edge starts); ``fault_reset``: edge."""
 
     bridge_ref: int
     trolley_ref: int
     hoist_ref: int
     enable: bool
     counter: int
+    run: bool = False
+    fault_reset: bool = False
 
     @property
     def refs(self) -> tuple[int, int, int]:
@@ -276,6 +306,12 @@ class CraneStatus:
     stale_errors: int        # modulo 256
     enable_active: bool
     counter: int
+    run_active: bool = False
+    remote: bool = False
+    drive_ready: bool = False
+    brake_released: bool = False
+    interlock_zero_ref: bool = False     # an Enable/Run/FaultReset edge was refused: non-zero reference
+    interface_version: int = 0           # 0: a version-1 PLC (reserved zeros); this codec: INTERFACE_VERSION
 
 
 @dataclass(frozen=True)
@@ -337,27 +373,35 @@ def _open(message, data: bytes | bytearray | memoryview) -> dict[str, int]:
     return message.decode(data, decode_choices=False, scaling=False)
 
 
-def encode_command(bridge_ref: int, trolley_ref: int, hoist_ref: int, enable: bool, counter: int) -> bytes:
+def encode_command(bridge_ref: int, trolley_ref: int, hoist_ref: int, enable: bool, counter: int, *,
+                   run: bool = False, fault_reset: bool = False) -> bytes:
     """A CraneCommand payload.  ``*_ref`` raw 0.01 % units, int16 range (clamping is the PLC's job)."""
     _check_counter(counter)
     refs = {"BridgeSpeedRef": bridge_ref, "TrolleySpeedRef": trolley_ref, "HoistSpeedRef": hoist_ref}
     for name, ref in refs.items():
         if not (isinstance(ref, int) and REF_RAW_MIN <= ref <= REF_RAW_MAX):
             raise ValueError(f"{name} must be an int in {REF_RAW_MIN}..{REF_RAW_MAX}, got {ref!r}")
-    return _seal(_COMMAND, {**refs, "Enable": int(bool(enable)), "AliveCounter": counter})
+    return _seal(_COMMAND, {**refs, "Enable": int(bool(enable)), "Run": int(bool(run)),
+                            "FaultReset": int(bool(fault_reset)), "AliveCounter": counter})
 
 
 def decode_command(data: bytes | bytearray | memoryview) -> CraneCommand:
     raw = _open(_COMMAND, data)
     return CraneCommand(raw["BridgeSpeedRef"], raw["TrolleySpeedRef"], raw["HoistSpeedRef"],
-                        bool(raw["Enable"]), raw["AliveCounter"])
+                        bool(raw["Enable"]), raw["AliveCounter"], run=bool(raw["Run"]),
+                        fault_reset=bool(raw["FaultReset"]))
 
 
 def encode_status(status: CraneStatus) -> bytes:
     _check_counter(status.counter)
+    version = status.interface_version
+    if isinstance(version, bool) or not isinstance(version, int) or not 0 <= version <= INTERFACE_VERSION_MAX:
+        raise ValueError(f"interface version must be an int in 0..{INTERFACE_VERSION_MAX}, got {version!r}")
     signals = {"State": int(status.state), "CrcErrorCount": status.crc_errors % 256,
-               "StaleCounterCount": status.stale_errors % 256, "EnableActive": int(status.enable_active),
-               "AliveCounter": status.counter}
+               "StaleCounterCount": status.stale_errors % 256, "AliveCounter": status.counter,
+               "InterfaceVersion": version}
+    for attr, name in STATUS_FLAG_SIGNALS.items():
+        signals[name] = int(bool(getattr(status, attr)))
     for bit, name in FAULT_SIGNALS.items():
         signals[name] = int(bool(status.faults & bit))
     for bit, name in LIMIT_SIGNALS.items():
@@ -379,8 +423,9 @@ def decode_status(data: bytes | bytearray | memoryview) -> CraneStatus:
     for bit, name in LIMIT_SIGNALS.items():
         if raw[name]:
             limits |= bit
+    flags = {attr: bool(raw[name]) for attr, name in STATUS_FLAG_SIGNALS.items()}
     return CraneStatus(state, faults, limits, raw["CrcErrorCount"], raw["StaleCounterCount"],
-                       bool(raw["EnableActive"]), raw["AliveCounter"])
+                       counter=raw["AliveCounter"], interface_version=raw["InterfaceVersion"], **flags)
 
 
 def position_to_raw(position_mm: float) -> int:

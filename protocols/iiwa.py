@@ -39,7 +39,7 @@ STATE_SIZE = STATE_STRUCT.size          # 216
 
 STOCK_STATE_PERIOD_S = 0.036    #: the stock application sleeps 36 ms between state datagrams
 FAST_STATE_PERIOD_S = 0.004     #: a modified application ("fast" profile)
-NO_COMMAND_TIMEOUT_S = 10.0     #: no valid command for this long (also from start) -> app stops
+NO_COMMAND_TIMEOUT_S = 10.0     #: no datagram at all for this long (also from start) -> app stops
 DIRECTSERVO_MIN_TRAJECTORY_S = 0.040   #: DirectServo minimum trajectory execution time
 SMARTSERVO_MIN_TRAJECTORY_S = 0.005    #: SmartServo
 TYPICAL_COMMAND_PERIOD_S = 0.010       #: commands are typically sent at 100 Hz
@@ -56,11 +56,11 @@ STATE_FIELDS = (
 class CommandVerdict(enum.IntEnum):
     """What the robot application did with a received command (``verdict`` of the wire telemetry)."""
 
-    VALID = 0
-    WRONG_LENGTH = 1
-    NON_FINITE = 2
-    UNREACHABLE = 3       # inverse kinematics fails or violates joint limits
-    STEP_TOO_LARGE = 4    # too far from the current pose: the robot refuses it (no motion)
+    VALID = 0             # executed
+    WRONG_LENGTH = 1      # not a command (ignored, counted)
+    NON_FINITE = 2        # ends the application (the robot loop's exception handler)
+    UNREACHABLE = 3       # inverse kinematics fails or violates joint limits: ends the application
+    HAZARD_STEP = 4       # executed, but a step beyond what the harness's limits allow: a hazard event
     STOPPED = 5           # arrived after the application stopped
 
 

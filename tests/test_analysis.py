@@ -2,6 +2,7 @@
 
 import json
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -160,3 +161,74 @@ def test_latency_matching_leaves_repeats_within_the_window_unmatched():
     rx_t = np.array([4 * ms + 50_000, 8 * ms + 60_000, 20 * ms + 70_000]); rx_d = np.array([9, 9, 5], np.uint64)
     lat = match_latency_ns(tx_t, tx_d, rx_t, rx_d, window_ns=100 * ms)
     assert lat.tolist() == [-1, -1, -1, 70_000]       # the repeats are ambiguous; the distinct one is matched
+
+
+def test_cli_simulate_recording_and_missing_suite_say_what_to_do(tmp_path, suite, capsys):
+    from rcbench.harness import simulate
+
+    sim = simulate.write_mcap(simulate.run_all(groups=("paper",)), tmp_path / "simulate.mcap", {})
+    shipped = Path(__file__).resolve().parents[1] / "harness" / "suites" / "paper_experiment.toml"
+    for extra in ([], ["--suite", str(shipped)]):
+        assert _cli([str(sim), "--no-report", *extra]) == 2
+        err = capsys.readouterr().err
+        assert "no trial records in" in err and "rcbench simulate" in err and "INVALID" not in err
+    path = tmp_path / "nosuite.mcap"
+    with Recorder(path, None, {}, {}, lossless=True) as rec:
+        rec.trial_start("A", {})
+        rec.trial_end("A", {"stop_reason": None})
+    assert _cli([str(path), "--no-report"]) == 2
+    assert "no suite.toml attachment" in (err := capsys.readouterr().err) and "--suite FILE" in err
+
+
+def test_cli_same_file_twice_keys_json_by_run(nominal, capsys):
+    assert _cli([str(nominal), str(nominal.parent / "." / nominal.name), "--json", "--no-report"]) == 0
+    body = json.loads(capsys.readouterr().out)
+    assert list(body) == ["run1", "run2"]
+    assert body["run1"]["path"] == str(nominal) and body["run2"]["trials"] == body["run1"]["trials"]
+
+
+def test_comparison_table_keeps_what_only_run_2_has():
+    from types import SimpleNamespace as NS
+
+    from rich.console import Console
+
+    from rcbench.harness.analyze_cmd import comparison_table
+
+    def crit(name, measured):
+        return NS(name=name, measured=measured, limit=1.0, comparator="<=", passed=True)
+
+    a = NS(trials=[NS(name="A", criteria=[crit("peak_force_N", 0.5)])])
+    b = NS(trials=[NS(name="A", criteria=[crit("peak_force_N", 0.25), crit("only_in_b_crit", 0.75)]),
+                   NS(name="Z_only_in_b", criteria=[crit("peak_force_N", 0.125)])])
+    console = Console(width=300, record=True)
+    console.print(comparison_table(a, b, "a.mcap", "b.mcap"))
+    text = console.export_text()
+    rows = [line for line in text.splitlines() if "peak_force_N" in line or "only_in_b" in line]
+    assert len(rows) == 3
+    assert "only_in_b_crit" in text and "Z_only_in_b" in text and "0.125 PASS" in text and "-0.25" in text
+    assert "—" in next(line for line in rows if "Z_only_in_b" in line)       # run 1 has no such trial
+
+
+def test_cli_out_that_is_a_file_is_refused_before_any_work(nominal, faulty, tmp_path, capsys):
+    f = tmp_path / "afile"
+    f.write_text("")
+    for argv in ([str(nominal)], [str(nominal), str(faulty)]):
+        with pytest.raises(ValueError, match=r"--out: .*afile is a file; give a folder"):
+            _cli([*argv, "--out", str(f)])
+    with pytest.raises(ValueError, match="is a file; give a folder"):
+        _cli([str(tmp_path / "missing.mcap"), "--out", str(f / "sub")])     # checked before the file is read
+
+
+def test_a_statistic_of_no_samples_is_na_where_the_stream_was_recorded_and_a_failure_where_it_was_not():
+    """A trial stopped in its first cycles (5 commands, none matched yet) has no figure for a bench
+    condition: n/a, not a failure that would make the attempt INVALID; a stream missing from the file is
+    not measured, and fails."""
+    from rcbench.harness.analysis import _criterion, _p99_ms
+    from rcbench.harness.suite import Limit
+
+    limit = Limit(max=2.0, source="test")
+    short = _p99_ms(np.zeros(0), 100, "0 of 5 commands matched", stream_recorded=True)
+    assert short == (None, "n/a: too few samples (n = 0 < 100); 0 of 5 commands matched")
+    assert _criterion("udp_latency_p99_ms", *short[:1], limit, short[1]).passed is None
+    missing = _p99_ms(np.zeros(0), 100, "", stream_recorded=False)
+    assert _criterion("udp_latency_p99_ms", missing[0], limit, missing[1]).passed is False

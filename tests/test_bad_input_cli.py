@@ -72,9 +72,9 @@ CASES = [
     ("design-bad-choice", ["design", "--form", "guessed"], "argument --form: invalid choice"),
     ("design-out-is-a-file", ["design", "--out", "{file}"], "File exists"),
     # simulate
-    ("simulate-nan", ["simulate", "--dt", "nan", "--out", "{out}"], "dt_s must be a finite number, got nan"),
-    ("simulate-negative-period", ["simulate", "--dt", "-1", "--out", "{out}"], "dt_s must be > 0"),
-    ("simulate-zero-period", ["simulate", "--dt", "0", "--out", "{out}"], "dt_s must be > 0"),
+    ("simulate-nan", ["simulate", "--dt", "nan", "--out", "{out}"], "--dt: a step of more than 0 and at most 1 s"),
+    ("simulate-negative-period", ["simulate", "--dt", "-1", "--out", "{out}"], "--dt: a step of more than 0 and at most 1 s"),
+    ("simulate-zero-period", ["simulate", "--dt", "0", "--out", "{out}"], "--dt: a step of more than 0 and at most 1 s"),
     ("simulate-bad-method", ["simulate", "--method", "rk4"], "argument --method: invalid choice: 'rk4'"),
     # emulate (nothing valid enough to start anything)
     ("emulate-missing-name", ["emulate"], "the following arguments are required: EMULATOR"),

@@ -9,10 +9,12 @@ that the emulator stays alive (process running, liveliness token present), count
 The client side (iiwa state from spoofed addresses, crane frames with bad CRCs and stale counters)
 runs in-process on real sockets / python-can's virtual bus.
 
-What the devices do with a replay, documented and asserted here: the iiwa protocol has no sequence
-number, so a replayed pose is indistinguishable from a new one -- the emulator refuses it only when
-it would jump farther than the step limit (``max_step_mm``, 25 mm) from the current pose, like any
-command.  A CAN frame replayed with a repeated or older alive counter is stale and rejected; the
+What the iiwa does with a 48-byte datagram is what the robot does (issue 9.2): it is the servo's new
+destination, whatever it is -- a non-finite or unreachable one ends the application (state stops, exit
+code 4), a far one is executed and recorded as a hazard event.  So the iiwa's flood here is of datagrams
+that are not commands (other lengths: ignored and counted), and the replay test shows the hazard: the
+protocol has no sequence number, so a replayed pose is a new destination, executed, and a far one is
+in the events.  A CAN frame replayed with a repeated or older alive counter is stale and rejected; the
 4-bit counter cannot tell a replay with a fresh counter from the genuine next frame (CAN has no
 authentication; the alive counter detects repeated and delayed frames, not a deliberate injection).
 
@@ -22,7 +24,6 @@ Ports of this file: Zenoh base 17900-17950, UDP 37000-37199, CAN multicast 43700
 from __future__ import annotations
 
 import json
-import math
 import random
 import socket
 import struct
@@ -46,7 +47,7 @@ from rcbench.protocols import crane as crane_proto
 from rcbench.protocols import iiwa as iiwa_proto
 from rcbench.protocols.backplane import EE_POSITION, TROLLEY_POSITION, WIRE_EVENT, BackplaneConfig, open_session
 from rcbench.protocols.crane import CraneState, FaultBits, LimitBits, WireVerdict
-from rcbench.protocols.iiwa import HOME_POSE, CartesianPose, CommandVerdict, IiwaState
+from rcbench.protocols.iiwa import HOME_POSE, CommandVerdict, IiwaState
 from rcbench.emulators.launcher import stop_processes
 
 GROUP = "239.74.163.2"
@@ -214,18 +215,11 @@ def iiwa_flood() -> list[tuple[CommandVerdict, bytes]]:
     # logs the longer ones with length 2048 -- still not 48
     flood += [(CommandVerdict.WRONG_LENGTH, home * (n // 48) + bytes(n % 48))
               for n in (1500, 2047, 2048, 2049, 9000, 32768, 65507)]
-    for offset in range(0, 48, 8):                                                          # NaN/inf everywhere
-        for pattern in NON_FINITE_PATTERNS:
-            flood.append((CommandVerdict.NON_FINITE, home[:offset] + pattern + home[offset + 8:]))
-    far = (HOME_POSE.translated_m(0.100), HOME_POSE.translated_m(-1e300), HOME_POSE.translated_m(dz_m=1e305),
-           CartesianPose(*HOME_POSE.as_tuple()[:3], HOME_POSE.A_rad + 0.5, 0.0, math.pi),
-           CartesianPose(*HOME_POSE.as_tuple()[:5], math.pi + 0.2))
-    flood += [(CommandVerdict.STEP_TOO_LARGE, iiwa_proto.encode_command(p)) for p in far]  # jumps: refused
     return flood
 
 
 @pytest.mark.slow
-def test_iiwa_flood_from_the_pc_and_a_spoofed_source_is_counted_and_never_moves(spawn, closing):
+def test_iiwa_flood_from_the_pc_and_a_spoofed_source_is_counted_and_never_moves_until_a_command(spawn, closing):
     bench, base, udp = "fuzz-iiwa-flood", 17900, 37000
     spawn(*world_command(bench, base))
     proc = spawn(*iiwa_args(bench, base, udp))
@@ -276,14 +270,20 @@ def test_iiwa_flood_from_the_pc_and_a_spoofed_source_is_counted_and_never_moves(
     assert status["rx_verdicts"]["valid"] == 20 and status["client"] == f"127.0.0.2:{udp + 2}"
     assert flange_x_mm(drain(pc)[-1]) == pytest.approx(HOME_POSE.x_mm + 2.0, abs=0.01)
     assert drain(spoofer) == []
+    # ... and so is a non-finite one: from any source it ends the application (the robot loop's handler)
+    nan_pose = command_at(2.0)[:8] + NON_FINITE_PATTERNS[0] + command_at(2.0)[16:]
+    spoofer.sendto(nan_pose, ("127.0.0.1", udp))
+    assert proc.wait(10) == 4
+    assert "application ended" in proc.stderr.read()
     print(f"\niiwa flood: {len(flood)} datagrams (up to 65507 bytes) from 127.0.0.1 and 127.0.0.2 "
           f"rejected as {expected}; {len(states_during_flood)} state datagrams sent meanwhile")
 
 
 @pytest.mark.slow
-def test_iiwa_replayed_command_is_refused_only_when_it_would_jump(spawn, closing):
-    """No sequence number on the wire: a replay is a new command.  The step limit (25 mm from the
-    current pose) is what refuses a stale pose replayed after the robot has moved on."""
+def test_iiwa_replayed_command_is_executed_and_a_far_one_is_recorded_as_a_hazard(spawn, closing):
+    """No sequence number on the wire: a replay is a new destination, executed as the robot would.  A
+    stale pose replayed after the robot has moved on is a far step: it moves the arm back, and the hazard
+    (the step, in mm) is in the events -- the bench's safety is the harness's, not the robot's."""
     bench, base, udp = "fuzz-iiwa-replay", 17910, 37010
     spawn(*world_command(bench, base))
     proc = spawn(*iiwa_args(bench, base, udp))
@@ -308,25 +308,26 @@ def test_iiwa_replayed_command_is_refused_only_when_it_would_jump(spawn, closing
         time.sleep(0.01)
     time.sleep(0.1)
     assert flange_x_mm(drain(pc)[-1]) == pytest.approx(HOME_POSE.x_mm + 40.0, abs=0.01)
-    before = bp.fresh_status()["rx_verdicts"]
-    assert before["valid"] == 71 and before["step_too_large"] == 0
+    before = bp.fresh_status()
+    assert before["rx_verdicts"]["valid"] == 71 and before["hazards"] == 0
 
-    # the pose recorded at the start, replayed 40 mm away: refused every time, no motion
-    bp.clear("ee")
+    # the pose recorded at the start, replayed 40 mm away: executed (the arm goes back), one hazard
     for _ in range(10):
         attacker.sendto(recorded[0], ("127.0.0.1", udp))
         time.sleep(0.01)
-    time.sleep(0.2)
-    after = bp.fresh_status()["rx_verdicts"]
-    assert after["step_too_large"] == 10 and after["valid"] == before["valid"]
-    ee = np.array([EE_POSITION.unpack(s)[1] for s in bp.taken("ee")])
-    assert len(ee) > 5 and ee.max() - ee.min() < 1e-6
-    assert ee.mean() == pytest.approx(HOME_P[0] + 0.040, abs=1e-5)
+    time.sleep(0.4)
+    after = bp.fresh_status()
+    assert after["rx_verdicts"]["hazard_step"] == 1 and after["rx_verdicts"]["valid"] == 71 + 9
+    assert after["largest_step_mm"] == pytest.approx(40.0, abs=0.01)
+    assert flange_x_mm(drain(pc)[-1]) == pytest.approx(HOME_POSE.x_mm, abs=0.05)
+    hazards = [e for e in bp.json("events") if e.get("kind") == "hazard"]
+    assert len(hazards) == 1 and hazards[0]["step_mm"] == pytest.approx(40.0, abs=0.01)
+    assert hazards[0]["source"] == f"127.0.0.1:{udp + 2}"
 
-    # the pose recorded at +30 mm, 10 mm away: indistinguishable from a new command, so it is taken
+    # the pose recorded at +30 mm: another far step, executed and recorded
     attacker.sendto(recorded[30], ("127.0.0.1", udp))
     time.sleep(0.4)
-    assert bp.fresh_status()["rx_verdicts"]["valid"] == before["valid"] + 1
+    assert bp.fresh_status()["hazards"] == 2
     assert flange_x_mm(drain(pc)[-1]) == pytest.approx(HOME_POSE.x_mm + 30.0, abs=0.05)
     assert proc.poll() is None and bp.alive("iiwa")
 
@@ -401,14 +402,16 @@ def test_crane_bus_garbage_and_replayed_counters_are_counted_and_never_move(spaw
     rx_verdicts = [WIRE_EVENT.unpack(s)[4] for s in bp.taken("rx")]
     assert rx_verdicts.count(WireVerdict.FORMAT) == 3 * n and rx_verdicts.count(WireVerdict.VALID) == 1
 
-    # REMOTE_ACTIVE at zero speed; after every genuine command a recorded full-speed frame is replayed
-    # twice: with the counter just used (a repeat) and with one 3 steps back (an old frame).  Both stale.
+    # REMOTE_ACTIVE at zero speed (the start-up handshake: Enable, then Run, at zero reference); after
+    # every genuine command a recorded full-speed frame is replayed twice: with the counter just used (a
+    # repeat) and with one 3 steps back (an old frame).  Both stale.
     counter, genuine = 1, 0
     deadline = time.monotonic()
     while genuine < 150:
-        send(crane_proto.COMMAND_ID, crane_proto.encode_command(0, 0, 0, True, counter))
-        send(crane_proto.COMMAND_ID, crane_proto.encode_command(0, 10000, 0, True, counter))
-        send(crane_proto.COMMAND_ID, crane_proto.encode_command(0, 10000, 0, True, (counter - 3) % 16))
+        run = genuine >= 5
+        send(crane_proto.COMMAND_ID, crane_proto.encode_command(0, 0, 0, True, counter, run=run))
+        send(crane_proto.COMMAND_ID, crane_proto.encode_command(0, 10000, 0, True, counter, run=True))
+        send(crane_proto.COMMAND_ID, crane_proto.encode_command(0, 10000, 0, True, (counter - 3) % 16, run=True))
         counter, genuine = (counter + 1) % 16, genuine + 1
         deadline += 0.01
         time.sleep(max(0.0, deadline - time.monotonic()))

@@ -95,3 +95,14 @@ def test_loopback_tap_sees_only_its_two_ports_with_a_kernel_stamp_as_they_leave(
     finally:
         for s in (tap, sender, *holders):
             s.close()
+
+
+def test_latency_bench_reads_batched_wire_events():
+    """The emulators send their wire telemetry in batches (several events per Zenoh sample): every event of
+    every batch is read, a malformed sample is left out."""
+    from rcbench.protocols.backplane import WIRE_EVENT
+
+    single = WIRE_EVENT.pack(1, 30002, 48, 11, 0)
+    batch = b"".join(WIRE_EVENT.pack(t, 30002, 48, 20 + t, 0) for t in (2, 3, 4))
+    events = bench_latency._wire_events([single, batch, b"\x00" * 5])
+    assert list(events["t_ns"]) == [1, 2, 3, 4] and list(events["digest"]) == [11, 22, 23, 24]

@@ -16,19 +16,27 @@ from rcbench.controllers import kinematics as kin
 from rcbench.harness.iiwa_client import HeldPoseMismatch, IiwaClient
 from rcbench.harness.runtime import ControlRuntime
 from rcbench.harness.suite import load_suite
+from rcbench.protocols.crane import INTERFACE_VERSION, CraneState
 from rcbench.protocols.iiwa import HOME_POSE
 
 HOME = (np.array(HOME_POSE.position_m), kin.euler_zyx_to_matrix(*HOME_POSE.abc_rad))
 
 
 class FakeCrane:
-    """Always a fresh, fault-free status; commands are only counted."""
+    """Always a fresh, fault-free status in Remote; its state follows the last command's Enable and Run
+    as the PLC's start-up handshake wants them (READY, ENABLED, REMOTE_ACTIVE); commands are counted."""
 
     def __init__(self) -> None:
-        self.latest_status = SimpleNamespace(state=2, faults=0)
         self.latest_robot_x_m = None
         self.latest_position_ns = None
         self.sent = []
+
+    @property
+    def latest_status(self):
+        enable, run = self.sent[-1][1:] if self.sent else (False, False)
+        state = CraneState.REMOTE_ACTIVE if enable and run else CraneState.ENABLED if enable else CraneState.READY
+        return SimpleNamespace(state=state, faults=0, remote=True, interlock_zero_ref=False,
+                               interface_version=INTERFACE_VERSION)
 
     @property
     def latest_status_ns(self) -> int:
@@ -37,8 +45,8 @@ class FakeCrane:
     def poll(self):
         return []
 
-    def send_robot_x(self, v_mps, enable=True):
-        self.sent.append((v_mps, enable))
+    def send_robot_x(self, v_mps, enable=True, run=False, fault_reset=False):
+        self.sent.append((v_mps, enable, run))
         return SimpleNamespace(t_ns=time.monotonic_ns(), can_id=0x100, data=b"\0" * 8)
 
 

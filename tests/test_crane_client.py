@@ -12,12 +12,13 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 
 import can
 import pytest
 
 from crane_reference import sealed
-from rcbench.harness.crane_client import AxisMapping, CraneClient, SentFrame
+from rcbench.harness.crane_client import AxisMapping, CraneClient, SentFrame, interface_problems
 from rcbench.protocols import crane as proto
 from rcbench.protocols.backplane import WIRE_EVENT, BackplaneConfig, open_session, payload_digest
 from rcbench.protocols.crane import CraneState, FaultBits, LimitBits, RatedSpeeds, WireVerdict
@@ -71,6 +72,26 @@ def test_send_command_bytes_and_counter(pair):
     for _ in range(16):
         last = peer.recv(timeout=1.0)
     assert bytes(last.data) == sealed(struct.pack("<hhh", 0, 0, 0) + bytes([1 << 4 | 0]))
+
+
+def test_run_and_fault_reset_bits(pair):
+    client, peer = pair
+    client.send_command(0.0, run=True)
+    client.send_command(0.0, run=False, fault_reset=True)
+    client.send_robot_x(0.0, enable=False, run=False)
+    frames = [bytes(peer.recv(timeout=1.0).data) for _ in range(3)]
+    assert frames == [sealed(bytes(6) + bytes([0 << 4 | 0b011])), sealed(bytes(6) + bytes([1 << 4 | 0b101])),
+                      sealed(bytes(6) + bytes([2 << 4 | 0b000]))]
+
+
+def test_interface_problems_name_local_mode_and_an_old_plc():
+    status = proto.CraneStatus(CraneState.READY, FaultBits.NONE, LimitBits.NONE, 0, 0, False, 0, remote=True,
+                               drive_ready=True, interface_version=proto.INTERFACE_VERSION)
+    assert interface_problems(status) == []
+    local = interface_problems(replace(status, remote=False))
+    assert local == ["the PLC is in Local mode (Remote = 0): switch it to Remote at the panel"]
+    old = interface_problems(proto.decode_status(sealed(bytes([1, 0, 0, 0, 0, 0, 0]))))
+    assert len(old) == 1 and "interface version 0 (a version-1 PLC" in old[0] and "speaks version 2" in old[0]
 
 
 def test_commands_saturate_at_100_percent(pair):
@@ -159,11 +180,11 @@ def test_client_drives_the_emulator_and_measures_latency():
     sent: list[SentFrame] = []
     statuses: list[int] = []
 
-    def cycle(seconds: float, v: float, enable: bool = True) -> None:
+    def cycle(seconds: float, v: float, enable: bool = True, run: bool = True) -> None:
         deadline = time.monotonic()
         end = deadline + seconds
         while deadline < end:
-            sent.append(client.send_command(v, enable=enable))
+            sent.append(client.send_command(v, enable=enable, run=run and enable))
             statuses.extend(f.stamp_ns for f in client.poll() if f.can_id == proto.STATUS_ID and f.error is None)
             deadline += proto.COMMAND_PERIOD_S
             time.sleep(max(0.0, deadline - time.monotonic()))
@@ -174,6 +195,12 @@ def test_client_drives_the_emulator_and_measures_latency():
             assert time.monotonic() < end and proc.poll() is None, "emulator did not come up"
             cycle(0.05, 0.0, enable=False)
         x0 = client.latest_trolley_m
+        cycle(0.06, 0.0, run=False)       # the start-up handshake: Enable at zero speed, then Run at zero
+        assert client.latest_status.state == CraneState.ENABLED and client.latest_status.enable_active
+        assert client.latest_status.remote and client.latest_status.drive_ready
+        assert client.latest_status.interface_version == proto.INTERFACE_VERSION
+        cycle(0.06, 0.0)
+        assert client.latest_status.state == CraneState.REMOTE_ACTIVE and client.latest_status.brake_released
         cycle(1.5, 0.1)
         assert client.latest_status.state == CraneState.REMOTE_ACTIVE and client.latest_status.faults == 0
         assert 0.08 < client.latest_trolley_m - x0 < 0.16

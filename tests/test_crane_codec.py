@@ -103,8 +103,23 @@ def test_command_vector_disabled_full_reverse():
     assert proto.decode_command(expected) == CraneCommand(10000, -10000, -32768, False, 15)
 
 
+def test_command_vector_enable_run_fault_reset_byte_exact():
+    # byte 6 = counter << 4 | FaultReset << 2 | Run << 1 | Enable
+    expected = sealed(struct.pack("<hhh", 0, 0, 0) + bytes([7 << 4 | 0b011]))
+    assert expected.hex() == "0000000000007374"
+    assert proto.encode_command(0, 0, 0, True, 7, run=True) == expected
+    assert proto.decode_command(expected) == CraneCommand(0, 0, 0, True, 7, run=True, fault_reset=False)
+    reset = sealed(struct.pack("<hhh", 0, 0, 0) + bytes([8 << 4 | 0b101]))
+    assert proto.encode_command(0, 0, 0, True, 8, fault_reset=True) == reset
+    assert proto.decode_command(reset) == CraneCommand(0, 0, 0, True, 8, run=False, fault_reset=True)
+    run_only = sealed(struct.pack("<hhh", 0, 123, 0) + bytes([1 << 4 | 0b010]))   # Run without Enable: encodable
+    assert proto.decode_command(run_only) == CraneCommand(0, 123, 0, False, 1, run=True)
+    signals = {s.name: s for s in proto.load_dbc().get_message_by_name("CraneCommand").signals}
+    assert (signals["Enable"].start, signals["Run"].start, signals["FaultReset"].start) == (48, 49, 50)
+
+
 def test_command_reserved_bits_are_ignored_on_receive():
-    frame = sealed(struct.pack("<hhh", 1, 2, 3) + bytes([3 << 4 | 0b1111]))   # bits 49-51 set
+    frame = sealed(struct.pack("<hhh", 1, 2, 3) + bytes([3 << 4 | 0b1001]))   # bit 51 set (reserved)
     assert proto.decode_command(frame) == CraneCommand(1, 2, 3, True, 3)
 
 
@@ -112,11 +127,12 @@ refs = st.integers(min_value=-32768, max_value=32767)
 counters = st.integers(min_value=0, max_value=15)
 
 
-@given(refs, refs, refs, st.booleans(), counters)
-def test_command_round_trip(bridge, trolley, hoist, enable, counter):
-    data = proto.encode_command(bridge, trolley, hoist, enable, counter)
+@given(refs, refs, refs, st.booleans(), counters, st.booleans(), st.booleans())
+def test_command_round_trip(bridge, trolley, hoist, enable, counter, run, reset):
+    data = proto.encode_command(bridge, trolley, hoist, enable, counter, run=run, fault_reset=reset)
     assert len(data) == 8 and data[7] == ref_crc8(data[:7])
-    assert proto.decode_command(data) == CraneCommand(bridge, trolley, hoist, enable, counter)
+    assert data[6] == counter << 4 | reset << 2 | run << 1 | enable
+    assert proto.decode_command(data) == CraneCommand(bridge, trolley, hoist, enable, counter, run, reset)
 
 
 @pytest.mark.parametrize("bad", [
@@ -141,6 +157,37 @@ def test_status_vector_byte_exact():
                                                             44, 2, True, 9)
 
 
+def test_status_vector_v2_flags_and_interface_version_byte_exact():
+    status = CraneStatus(CraneState.ENABLED, FaultBits.NONE, LimitBits.NONE, 0, 0, enable_active=True, counter=2,
+                         run_active=False, remote=True, drive_ready=True, brake_released=False,
+                         interlock_zero_ref=True, interface_version=proto.INTERFACE_VERSION)
+    # byte5: bit0 EnableActive, bit1 RunActive, bit2 Remote, bit3 DriveReady, bit4 BrakeReleased,
+    # bit5 InterlockZeroRef; byte6: counter << 4 | InterfaceVersion
+    body = bytes([5, 0, 0, 0, 0, 0b101101, 2 << 4 | 2])
+    assert proto.INTERFACE_VERSION == 2
+    assert proto.encode_status(status) == sealed(body)
+    assert proto.decode_status(sealed(body)) == status
+    running = CraneStatus(CraneState.REMOTE_ACTIVE, FaultBits.NONE, LimitBits.NONE, 1, 0, True, 15, run_active=True,
+                          remote=True, drive_ready=True, brake_released=True, interface_version=2)
+    assert proto.encode_status(running) == sealed(bytes([2, 0, 0, 1, 0, 0b011111, 15 << 4 | 2]))
+    # a version-1 PLC's status (reserved zeros) decodes as interface version 0, Local, not ready
+    old = proto.decode_status(sealed(bytes([2, 0, 0, 0, 0, 1, 3 << 4])))
+    assert (old.interface_version, old.remote, old.drive_ready, old.enable_active) == (0, False, False, True)
+    with pytest.raises(ValueError):
+        proto.encode_status(CraneStatus(CraneState.READY, FaultBits.NONE, LimitBits.NONE, 0, 0, False, 0,
+                                        interface_version=16))
+
+
+def test_interface_version_is_the_dbc_version_major():
+    assert proto.load_dbc().version == "rcbench crane PLC velocity interface 2.0"
+    assert proto.INTERFACE_VERSION == 2
+    status = proto.load_dbc().get_message_by_name("CraneStatus")
+    flags = {name: status.get_signal_by_name(name).start for name in proto.STATUS_FLAG_SIGNALS.values()}
+    assert flags == {"EnableActive": 40, "RunActive": 41, "Remote": 42, "DriveReady": 43, "BrakeReleased": 44,
+                     "InterlockZeroRef": 45}
+    assert status.get_signal_by_name("InterfaceVersion").start == 48
+
+
 def test_status_unknown_state_is_a_range_error():
     with pytest.raises(CraneFrameError) as info:
         proto.decode_status(sealed(bytes([7, 0, 0, 0, 0, 0, 0])))
@@ -148,9 +195,11 @@ def test_status_unknown_state_is_a_range_error():
 
 
 @given(st.sampled_from(list(CraneState)), st.integers(0, 0x3F), st.integers(0, 0x3F), st.integers(0, 255),
-       st.integers(0, 255), st.booleans(), counters)
-def test_status_round_trip(state, faults, limits, crc_errors, stale_errors, enable, counter):
-    status = CraneStatus(state, FaultBits(faults), LimitBits(limits), crc_errors, stale_errors, enable, counter)
+       st.integers(0, 255), st.booleans(), counters, st.integers(0, 0x1F), st.integers(0, 15))
+def test_status_round_trip(state, faults, limits, crc_errors, stale_errors, enable, counter, flags, version):
+    extra = {attr: bool(flags >> k & 1) for k, attr in enumerate(list(proto.STATUS_FLAG_SIGNALS)[1:])}
+    status = CraneStatus(state, FaultBits(faults), LimitBits(limits), crc_errors, stale_errors, enable, counter,
+                         interface_version=version, **extra)
     assert proto.decode_status(proto.encode_status(status)) == status
 
 

@@ -32,17 +32,25 @@ from rcbench.emulators.launcher import stop_processes
 
 
 def command_bytes(trolley: int = 0, bridge: int = 0, hoist: int = 0, enable: bool = True, counter: int = 0,
-                  corrupt_crc: bool = False) -> bytes:
-    """A CraneCommand payload built from the DBC layout by hand (not through the codec)."""
-    body = struct.pack("<hhh", bridge, trolley, hoist) + bytes([(counter & 0xF) << 4 | int(enable)])
+                  corrupt_crc: bool = False, run: bool | None = None, reset: bool = False) -> bytes:
+    """A CraneCommand payload built from the DBC layout by hand (not through the codec).  ``run``
+    defaults to ``enable`` (a controller in control holds both)."""
+    run = enable if run is None else run
+    body = struct.pack("<hhh", bridge, trolley, hoist) + bytes([(counter & 0xF) << 4 | int(reset) << 2
+                                                               | int(run) << 1 | int(enable)])
     crc = ref_crc8(body) ^ (0x01 if corrupt_crc else 0)
     return body + bytes([crc])
 
 
-def decode_status_by_hand(data: bytes) -> tuple[int, int, int, int]:
-    """(state, fault byte, crc error count, stale error count) of a CraneStatus, CRC checked by hand."""
+def decode_status_by_hand(data: bytes) -> tuple[int, int, int, int, int, int]:
+    """(state, fault byte, crc error count, stale error count, flag byte, interface version) of a
+    CraneStatus, CRC checked by hand."""
     assert len(data) == 8 and data[7] == ref_crc8(data[:7])
-    return data[0], data[1], data[3], data[4]
+    return data[0], data[1], data[3], data[4], data[5], data[6] & 0x0F
+
+
+# status byte 5
+ENABLE_ACTIVE, RUN_ACTIVE, REMOTE, DRIVE_READY, BRAKE_RELEASED, INTERLOCK = (1 << k for k in range(6))
 
 
 # --- in-process: drive model ------------------------------------------------------------------------
@@ -155,11 +163,27 @@ class Bench:
         self.frame(command_bytes(trolley=trolley, enable=enable, counter=self.counter, **kw))
         self.counter = (self.counter + 1) % 16
 
-    def run(self, seconds: float, trolley: int = 0, enable: bool = True) -> None:
-        """Command every 10 ms for ``seconds``."""
+    def run(self, seconds: float, trolley: int = 0, enable: bool = True, **kw) -> None:
+        """Command every 10 ms for ``seconds`` (``run``, ``reset``, ``hoist``, ... as command_bytes)."""
         for _ in range(round(seconds / 0.01)):
-            self.command(trolley, enable)
+            self.command(trolley, enable, **kw)
             self.tick(10)
+
+    def start(self) -> None:
+        """The start-up handshake: Enable with zero reference, then Run with zero reference."""
+        self.run(0.02, enable=False)
+        self.run(0.02, run=False)
+        assert self.emu.state == CraneState.ENABLED
+        self.run(0.02)
+        assert self.emu.state == CraneState.REMOTE_ACTIVE
+
+    def fault_reset(self) -> None:
+        """A FaultReset pulse with Enable high, Run low and zero reference."""
+        self.run(0.02, run=False, reset=True)
+        self.run(0.02, run=False)
+
+    def statuses(self) -> list[proto.CraneStatus]:
+        return [proto.decode_status(bytes(m.data)) for m in self.bus.sent if m.arbitration_id == proto.STATUS_ID]
 
     @property
     def trolley(self) -> AxisDrive:
@@ -176,25 +200,143 @@ def booted(**config_changes) -> Bench:
     return bench
 
 
-def test_boot_ready_remote_active_and_disable():
+def running(**config_changes) -> Bench:
+    bench = booted(**config_changes)
+    bench.start()
+    return bench
+
+
+def test_boot_ready_enabled_running_and_disable():
     bench = Bench()
     bench.tick(100)
     assert bench.emu.state == CraneState.OFF
     bench.command(5000)                    # commands while OFF are checked but do not activate
     bench.tick(101)
     assert bench.emu.state == CraneState.READY and bench.trolley.v_mps == 0.0
+    bench.run(0.05, enable=False)
+    bench.run(0.05, run=False)             # Enable (dead-man) with zero reference
+    assert bench.emu.state == CraneState.ENABLED and bench.trolley.v_mps == 0.0
+    bench.run(0.05, run=True)              # Run with zero reference: brake released
+    assert bench.emu.state == CraneState.REMOTE_ACTIVE and bench.emu.brake_released
     bench.run(1.0, trolley=5000)
     assert bench.emu.state == CraneState.REMOTE_ACTIVE
     assert bench.trolley.v_mps == pytest.approx(0.25, abs=1e-3)     # 50 % of 0.5 m/s
     bench.run(0.05, trolley=5000, enable=False)
-    assert bench.emu.state == CraneState.STOPPING
+    assert bench.emu.state == CraneState.STOPPING and bench.emu.brake_released
     bench.run(1.5, trolley=5000, enable=False)
-    assert bench.emu.state == CraneState.READY and bench.trolley.v_mps == 0.0
+    assert bench.emu.state == CraneState.READY and bench.trolley.v_mps == 0.0 and not bench.emu.brake_released
     assert set(bench.verdicts()) == {WireVerdict.VALID}
 
 
-def test_watchdog_trips_after_three_periods_ramps_and_needs_an_enable_edge():
+def test_run_low_stops_to_enabled_and_needs_a_new_run_edge():
+    bench = running()
+    bench.run(1.0, trolley=5000)
+    bench.run(0.05, trolley=5000, run=False)
+    assert bench.emu.state == CraneState.STOPPING
+    bench.run(1.5, trolley=5000, run=False)
+    assert bench.emu.state == CraneState.ENABLED and bench.trolley.v_mps == 0.0
+    bench.run(0.5, trolley=5000)           # Run edge with a non-zero reference: refused
+    assert bench.emu.state == CraneState.ENABLED and bench.trolley.v_mps == 0.0
+    bench.run(0.05, run=False)
+    bench.run(0.05)
+    assert bench.emu.state == CraneState.REMOTE_ACTIVE
+    bench.run(0.05, run=False, enable=False)
+    assert bench.emu.state in (CraneState.STOPPING, CraneState.READY)
+    bench.run(0.05, enable=False)
+    assert bench.emu.state == CraneState.READY
+
+
+def test_a_stop_ends_enabled_only_after_run_low_with_enable_held():
+    """Enable dropped while stopping, or a switch to Local and back with Enable held: the stop ends READY,
+    and the next start needs its own Enable edge at zero reference -- a 50 % reference held throughout
+    never re-enables the crane."""
+    bench = running()
+    bench.run(1.0, trolley=5000)
+    bench.run(0.05, trolley=5000, enable=False)           # Enable low: STOPPING ...
+    assert bench.emu.state == CraneState.STOPPING
+    bench.run(1.5, trolley=5000)                          # ... Enable high again while stopping
+    assert bench.emu.state == CraneState.READY and bench.trolley.v_mps == 0.0
+    bench.run(0.2, trolley=5000)                          # no edge: nothing, and never with a reference
+    assert bench.emu.state == CraneState.READY and bench.emu.counters["interlock_rejects"] == 0
+
+    bench = running()
+    bench.run(1.0, trolley=5000)
+    _set_faults(bench, local=True)
+    bench.run(0.3, trolley=5000)
+    _set_faults(bench)                                    # back to Remote, Enable held all along
+    bench.run(1.5, trolley=5000)
+    assert bench.emu.state == CraneState.READY and bench.trolley.v_mps == 0.0
+
+
+def test_zero_reference_interlock_refuses_enable_and_run_and_never_moves():
     bench = booted()
+    bench.run(0.05, enable=False)
+    # Enable (with Run) rising while the reference asks 50 %: refused, flagged, counted, nothing moves
+    bench.run(0.5, trolley=5000)
+    assert bench.emu.state == CraneState.READY and bench.trolley.x_m == 0.57587 and bench.trolley.cmd_mps == 0.0
+    assert bench.emu.counters["interlock_rejects"] == 1           # one edge, one reject
+    status = bench.statuses()[-1]
+    assert status.interlock_zero_ref and status.enable_active and status.state == CraneState.READY
+    # going to zero with Enable held does not enable: the edge was consumed
+    bench.run(0.2)
+    assert bench.emu.state == CraneState.READY
+    # Enable low clears the flag; an edge with a reference on another axis is refused too
+    bench.run(0.05, enable=False)
+    assert not bench.statuses()[-1].interlock_zero_ref
+    bench.run(0.05, run=False, hoist=-300)
+    assert bench.emu.state == CraneState.READY and bench.emu.counters["interlock_rejects"] == 2
+    # a reference inside the dead band (0.05 % = 5 raw) counts as zero
+    bench.run(0.05, enable=False)
+    bench.run(0.05, run=False, trolley=5)
+    assert bench.emu.state == CraneState.ENABLED and not bench.statuses()[-1].interlock_zero_ref
+    # Run edge with a non-zero reference: refused
+    bench.run(0.2, trolley=2000)
+    assert bench.emu.state == CraneState.ENABLED and bench.emu.counters["interlock_rejects"] == 3
+    assert bench.trolley.v_mps == 0.0 and bench.statuses()[-1].interlock_zero_ref
+    assert all(d.x_m == bench.emu.config.initial_position(a) for a, d in bench.emu.drives.items())
+
+
+def test_run_without_enable_and_run_held_through_enabling_start_nothing():
+    bench = booted()
+    bench.run(0.3, enable=False, run=True)                      # Run alone: ignored
+    assert bench.emu.state == CraneState.READY
+    assert not bench.statuses()[-1].run_active                   # Run counts only with Enable
+    assert bench.emu.counters["run_without_enable"] == 1            # one edge, counted
+    bench.run(0.05, enable=False)
+    bench.run(0.3, run=True)                                     # Enable and Run rise together
+    assert bench.emu.state == CraneState.ENABLED                 # enabled, but Run needs its own edge
+    bench.run(0.05, run=False)
+    bench.run(0.05, run=True)
+    assert bench.emu.state == CraneState.REMOTE_ACTIVE
+
+
+def test_enable_held_through_boot_needs_a_new_edge():
+    bench = Bench()
+    bench.run(0.3, run=False)                                    # Enable high from power-up
+    assert bench.emu.state == CraneState.READY
+    bench.run(0.05, enable=False)
+    bench.run(0.05, run=False)
+    assert bench.emu.state == CraneState.ENABLED
+
+
+def test_status_reports_version_remote_drive_ready_brake():
+    bench = Bench()
+    bench.tick(50)
+    off = bench.statuses()[-1]
+    assert off.state == CraneState.OFF and not off.drive_ready and off.remote
+    assert off.interface_version == proto.INTERFACE_VERSION == 2
+    bench.tick(200)
+    bench.start()
+    bench.run(0.5, trolley=3000)
+    s = bench.statuses()[-1]
+    assert (s.state, s.enable_active, s.run_active, s.remote, s.drive_ready, s.brake_released) == \
+        (CraneState.REMOTE_ACTIVE, True, True, True, True, True)
+    raw = decode_status_by_hand(bytes([m for m in bench.bus.sent if m.arbitration_id == proto.STATUS_ID][-1].data))
+    assert raw[4] == ENABLE_ACTIVE | RUN_ACTIVE | REMOTE | DRIVE_READY | BRAKE_RELEASED and raw[5] == 2
+
+
+def test_watchdog_trips_after_three_periods_ramps_and_needs_a_fault_reset():
+    bench = running()
     bench.run(1.0, trolley=5000)
     assert bench.emu.state == CraneState.REMOTE_ACTIVE
     # last valid command, then silence: the tick after "more than 30 ms" trips
@@ -212,17 +354,43 @@ def test_watchdog_trips_after_three_periods_ramps_and_needs_an_enable_edge():
     assert sp0 - bench.trolley.setpoint_mps == pytest.approx(0.5 * 0.2, abs=1e-9)
     bench.tick(1000)
     assert bench.emu.state == CraneState.FAULT and bench.trolley.v_mps == 0.0
-    # commands resume with Enable high: no clearing, no motion
+    assert not bench.statuses()[-1].drive_ready
+    # commands resume with Enable and Run high: no clearing, no motion; nor does an Enable edge clear
+    bench.run(0.3, trolley=5000)
+    bench.run(0.05, enable=False)
     bench.run(0.3, trolley=5000)
     assert bench.emu.state == CraneState.FAULT and bench.trolley.v_mps == 0.0
     assert FaultBits.WATCHDOG in bench.emu.reported_faults()
-    # Enable low, then high: cleared, remote active again
+    # FaultReset with a non-zero reference: refused by the interlock, counted
+    bench.run(0.05, trolley=5000, run=False, reset=True)
+    assert bench.emu.state == CraneState.FAULT and bench.emu.counters["interlock_rejects"] == 1
+    # FaultReset without Enable: ignored
     bench.run(0.05, enable=False)
+    bench.run(0.05, enable=False, reset=True)
+    assert bench.emu.state == CraneState.FAULT and bench.emu.counters["fault_resets_ignored"] == 1
+    # FaultReset held high is no new edge when Enable comes
+    bench.run(0.05, run=False, reset=True)
     assert bench.emu.state == CraneState.FAULT
+    # a FaultReset pulse with zero reference: cleared, ENABLED (not running)
+    bench.run(0.05, run=False)
+    bench.fault_reset()
+    assert bench.emu.state == CraneState.ENABLED and bench.emu.latched == FaultBits.NONE
+    assert bench.emu.counters["fault_resets"] == 1 and bench.statuses()[-1].drive_ready
+    bench.run(0.05)
     bench.run(0.5, trolley=5000)
-    assert bench.emu.state == CraneState.REMOTE_ACTIVE and bench.emu.latched == FaultBits.NONE
-    assert bench.trolley.v_mps > 0.1
+    assert bench.emu.state == CraneState.REMOTE_ACTIVE and bench.trolley.v_mps > 0.1
     assert bench.emu.counters["watchdog_trips"] == 1
+
+
+def test_watchdog_is_judged_while_enabled_too():
+    bench = booted()
+    bench.run(0.05, enable=False)
+    bench.run(0.05, run=False)
+    assert bench.emu.state == CraneState.ENABLED
+    bench.tick(40)
+    assert bench.emu.latched == FaultBits.WATCHDOG
+    bench.tick(20)
+    assert bench.emu.state == CraneState.FAULT
 
 
 def _stamped_command(bench: Bench, arrival_ns: int, trolley: int = 5000) -> None:
@@ -235,7 +403,7 @@ def _stamped_command(bench: Bench, arrival_ns: int, trolley: int = 5000) -> None
 
 
 def test_a_plc_paused_40_ms_with_commands_queued_reads_them_before_it_judges_its_watchdog():
-    bench = booted()
+    bench = running()
     bench.run(1.0, trolley=5000)
     assert bench.emu.state == CraneState.REMOTE_ACTIVE
     # the PLC process stops for 40 ms (> the 30 ms watchdog) while the harness goes on commanding every
@@ -253,7 +421,7 @@ def test_a_plc_paused_40_ms_with_commands_queued_reads_them_before_it_judges_its
 def test_a_flood_beyond_one_ticks_share_does_not_hide_the_command_behind_it():
     from rcbench.emulators.crane import MAX_RX_PER_TICK
 
-    bench = booted()
+    bench = running()
     bench.run(1.0, trolley=5000)
     bench.tick(20)                                  # 30 ms since the last command: due now
     for _ in range(2 * MAX_RX_PER_TICK):            # garbage first, then the command that is in time
@@ -296,14 +464,14 @@ def test_bad_frames_are_counted_flagged_and_never_move_the_crane():
     assert flagged and flagged[0][1] & FaultBits.CRC and flagged[0][1] & FaultBits.STALE_COUNTER
     assert flagged[0][2] == 1 and statuses[-1][1] == 0
     # counter 1 is still fresh: the interface works after the garbage
-    bench.command(4000)
-    bench.counter = 2
+    bench.counter = 1
+    bench.start()
     bench.run(0.5, trolley=4000)
     assert bench.emu.state == CraneState.REMOTE_ACTIVE and bench.trolley.v_mps > 0.1
 
 
 def test_overspeed_requests_are_clamped_and_flagged():
-    bench = booted()
+    bench = running()
     bench.run(2.0, trolley=15000)
     assert bench.trolley.v_mps == pytest.approx(0.5, abs=1e-3)          # 100 % of rated, not 150 %
     assert FaultBits.OVERSPEED_REQUEST in bench.emu.reported_faults()
@@ -315,7 +483,7 @@ def test_overspeed_requests_are_clamped_and_flagged():
 
 
 def test_limit_switch_bit():
-    bench = booted(initial_position_m={"x": 4.9, "y": 0.0, "z": 1.5})
+    bench = running(initial_position_m={"x": 4.9, "y": 0.0, "z": 1.5})
     bench.run(2.0, trolley=10000)
     assert bench.emu.limits() == LimitBits.TROLLEY_MAX
     assert FaultBits.LIMIT_SWITCH in bench.emu.reported_faults() and bench.trolley.v_mps == 0.0
@@ -323,24 +491,97 @@ def test_limit_switch_bit():
     assert bench.emu.limits() == LimitBits.NONE and bench.trolley.v_mps < 0
 
 
-def test_estop_latches_ramps_and_clears_only_after_release_and_edge():
-    bench = booted()
+def test_estop_latches_ramps_and_clears_only_after_release_and_reset():
+    bench = running()
     bench.run(1.0, trolley=5000)
     old, bench.emu.faults = bench.emu.faults, FaultSettings(estop=True)
     bench.emu.on_faults_changed(old, bench.emu.faults)
     assert bench.emu.latched == FaultBits.ESTOP and bench.emu.state == CraneState.STOPPING
     bench.run(1.5, trolley=5000)
     assert bench.emu.state == CraneState.FAULT and bench.trolley.v_mps == 0.0
-    bench.run(0.05, enable=False)
-    bench.run(0.1, trolley=5000)
+    bench.fault_reset()
     assert bench.emu.state == CraneState.FAULT                            # e-stop still open
     old, bench.emu.faults = bench.emu.faults, FaultSettings()
     bench.emu.on_faults_changed(old, bench.emu.faults)
     bench.run(0.1, trolley=5000)
-    assert bench.emu.state == CraneState.FAULT                            # needs a fresh edge
-    bench.run(0.05, enable=False)
-    bench.run(0.1, trolley=5000)
+    assert bench.emu.state == CraneState.FAULT                            # needs a FaultReset edge
+    bench.fault_reset()
+    assert bench.emu.state == CraneState.ENABLED
+    bench.run(0.05)
     assert bench.emu.state == CraneState.REMOTE_ACTIVE
+
+
+def _set_faults(bench: Bench, **faults) -> None:
+    old, bench.emu.faults = bench.emu.faults, FaultSettings(**faults)
+    bench.emu.on_faults_changed(old, bench.emu.faults)
+
+
+def test_local_mode_ignores_commands_stops_reports_and_needs_a_new_enable_edge():
+    bench = running()
+    bench.run(1.0, trolley=5000)
+    _set_faults(bench, local=True)                # the key switch to Local, live
+    bench.run(0.05, trolley=5000)
+    assert bench.emu.state == CraneState.STOPPING and bench.trolley.cmd_mps == 0.0
+    bench.run(1.5, trolley=5000)
+    assert bench.emu.state == CraneState.READY and bench.trolley.v_mps == 0.0
+    s = bench.statuses()[-1]
+    assert not s.remote and not s.enable_active and not s.run_active and s.drive_ready
+    assert bench.emu.counters["rx_ignored_local"] >= 150 and bench.emu.latched == FaultBits.NONE
+    # Enable edges, resets, silence: nothing happens in Local (no watchdog either)
+    bench.run(0.05, enable=False)
+    bench.run(0.2, run=False)
+    bench.tick(100)
+    assert bench.emu.state == CraneState.READY and bench.emu.latched == FaultBits.NONE
+    # back to Remote with Enable held: no start until a new Enable edge
+    _set_faults(bench)
+    bench.run(0.2, run=False)
+    assert bench.emu.state == CraneState.READY and bench.statuses()[-1].remote
+    bench.start()
+
+
+def test_local_from_the_configuration():
+    bench = booted(remote=False)
+    bench.run(0.05, enable=False)
+    bench.run(0.3, run=False)
+    assert bench.emu.state == CraneState.READY and not bench.statuses()[-1].remote
+    assert bench.emu.status()["remote"] is False
+
+
+def test_dead_band_and_minimum_speed_give_zero():
+    trolley = replace(CraneConfig().axes["trolley"], dead_band_pct=0.5, min_speed_pct=2.0)
+    bench = running(axes={**CraneConfig().axes, "trolley": trolley})
+    assert trolley.dead_band_raw == 50
+    bench.run(0.5, trolley=50)                    # inside the dead band
+    assert bench.trolley.cmd_mps == 0.0 and bench.trolley.v_mps == 0.0
+    bench.run(0.5, trolley=-199)                  # outside the dead band, below the 2 % minimum speed
+    assert bench.trolley.cmd_mps == 0.0 and bench.trolley.v_mps == 0.0
+    assert bench.emu.state == CraneState.REMOTE_ACTIVE and bench.emu.brake_released
+    bench.run(0.5, trolley=-200)                  # at the minimum speed: 1 cm/s
+    assert bench.trolley.cmd_mps == pytest.approx(-0.01)
+    assert trolley.shaped_speed_mps(10000) == 0.5 and trolley.shaped_speed_mps(51) == 0.0
+
+
+def test_position_feedback_is_quantised_with_seeded_noise():
+    bench = Bench(position_resolution_mm=0.1, position_noise_mm=0.2)
+    bench.emu._encoder_rng.seed("fixed")
+    bench.tick(4000)                              # 200 feedback cycles at standstill
+    frames = [proto.decode_feedback(m.arbitration_id, bytes(m.data)) for m in bench.bus.sent
+              if m.arbitration_id == proto.POSITION_BT_ID]
+    trolley = [f.trolley_mm for f in frames]
+    assert len(trolley) == 200
+    assert all(abs(x / 0.1 - round(x / 0.1)) < 1e-6 for x in trolley)          # on the 0.1 mm grid
+    mean = sum(trolley) / len(trolley)
+    std = (sum((x - mean) ** 2 for x in trolley) / (len(trolley) - 1)) ** 0.5
+    assert mean == pytest.approx(575.87, abs=0.06)                             # 5 sigma of the mean: 0.07
+    assert 0.15 < std < 0.27                                                   # sqrt(0.2^2 + 0.1^2/12) = 0.202
+    assert len(set(trolley)) > 5
+    # the same seed gives the same samples; noise 0 gives the grid point of the true position
+    a, b = CraneEmulator(BackplaneConfig(bench="x"), CraneConfig(), seed=7), \
+        CraneEmulator(BackplaneConfig(bench="x"), CraneConfig(), seed=7)
+    assert [a.encoder_mm(1.0) for _ in range(20)] == [b.encoder_mm(1.0) for _ in range(20)]
+    quiet = CraneEmulator(BackplaneConfig(bench="x"), replace(CraneConfig(), position_noise_mm=0.0,
+                                                               position_resolution_mm=0.5), seed=7)
+    assert quiet.encoder_mm(0.57587) == pytest.approx(576.0) and quiet.encoder_mm(-0.00024) == pytest.approx(0.0)
 
 
 def test_cyclic_frames_and_backplane_samples():
@@ -355,7 +596,8 @@ def test_cyclic_frames_and_backplane_samples():
     assert all(proto.counter_advanced(a.counter, b.counter) for a, b in zip(status, status[1:]))
     assert {s.state for s in status} == {CraneState.READY}
     bt = proto.decode_feedback(proto.POSITION_BT_ID, bytes(bench.bus.sent[1].data))
-    assert bt.trolley_mm == pytest.approx(575.87) and bt.bridge_mm == 0.0
+    # the encoder's: 0.1 mm resolution, 0.05 mm noise (std)
+    assert bt.trolley_mm == pytest.approx(575.87, abs=0.35) and abs(bt.bridge_mm) <= 0.3
     t_ns, x, y, z = TROLLEY_POSITION.unpack(bench.position.samples[-1])
     assert (x, y, z) == (0.57587, 0.0, 1.5) and t_ns == bench.now_ns - 1_000_000
     truth = proto.CRANE_TRUTH.unpack(bench.truth.samples[-1])
@@ -368,11 +610,11 @@ def test_cyclic_frames_and_backplane_samples():
 def test_wire_faults_act_on_received_and_sent_frames():
     bench = booted()
     bench.emu.faults = FaultSettings(delay_s=0.02)
-    bench.command(5000)
+    bench.command(0, run=False)
     bench.tick(19)
     assert bench.emu.state == CraneState.READY and bench.rx.samples == []
     bench.tick(2)
-    assert bench.emu.state == CraneState.REMOTE_ACTIVE
+    assert bench.emu.state == CraneState.ENABLED
     assert WIRE_EVENT.unpack(bench.rx.samples[0])[0] >= bench.now_ns - 2_000_000   # stamped on delivery
     bench.emu.faults = FaultSettings(loss_pct=100.0)
     bench.tick(25)                                # frames already in the 20 ms delay queue go out
@@ -400,6 +642,12 @@ def test_packaged_toml_is_the_dataclass_default_and_rated_speeds_match_the_proto
     ("[axes.hoist]\nmin_m = 5.0\n", "axes.hoist"),
     ("[initial_position_m]\nx = 7.0\n", "initial_position_m.x"),
     ("[initial_position_m]\nx = 'a'\n", "initial_position_m.x"),
+    ("[plc]\nremote = 1\n", "plc.remote"),
+    ("[plc]\nposition_resolution_mm = 0.015\n", "plc.position_resolution_mm"),
+    ("[plc]\nposition_resolution_mm = 0\n", "plc.position_resolution_mm"),
+    ("[plc]\nposition_noise_mm = -1\n", "plc.position_noise_mm"),
+    ("[axes.trolley]\ndead_band_pct = 100\n", "axes.trolley.dead_band_pct"),
+    ("[axes.trolley]\nmin_speed_pct = -0.1\n", "axes.trolley.min_speed_pct"),
 ])
 def test_bad_config_names_the_key(tmp_path, text, key):
     path = tmp_path / "crane.toml"
@@ -464,8 +712,8 @@ class LiveCrane:
         self.bus.send(msg)
         self.sent.append((t_ns, data))
 
-    def command(self, trolley: int = 0, enable: bool = True) -> None:
-        self.send_raw(command_bytes(trolley=trolley, enable=enable, counter=self.counter))
+    def command(self, trolley: int = 0, enable: bool = True, **kw) -> None:
+        self.send_raw(command_bytes(trolley=trolley, enable=enable, counter=self.counter, **kw))
         self.counter = (self.counter + 1) % 16
 
     def drain_status(self) -> list[tuple[int, int, int, int]]:
@@ -481,13 +729,13 @@ class LiveCrane:
                 out.append(decode_status_by_hand(bytes(msg.data)))
         return out
 
-    def stream(self, seconds: float, trolley: int = 0, enable: bool = True) -> list[tuple[int, int, int, int]]:
+    def stream(self, seconds: float, trolley: int = 0, enable: bool = True, **kw) -> list[tuple]:
         """Command every 10 ms for ``seconds`` (absolute deadlines); the status frames seen meanwhile."""
         statuses = []
         deadline = time.monotonic()
         end = deadline + seconds
         while deadline < end:
-            self.command(trolley, enable)
+            self.command(trolley, enable, **kw)
             statuses += self.drain_status()
             deadline += 0.01
             time.sleep(max(0.0, deadline - time.monotonic()))
@@ -506,6 +754,17 @@ class LiveCrane:
             if statuses and statuses[-1][0] == state:
                 return
         raise AssertionError(f"crane never reached {state.name}")
+
+    def start(self) -> None:
+        """The start-up handshake from READY: Enable with zero reference, then Run with zero reference."""
+        self.stream(0.05, enable=False)
+        self.wait_state(CraneState.ENABLED, timeout_s=3.0, run=False)
+        self.wait_state(CraneState.REMOTE_ACTIVE, timeout_s=3.0, trolley=0)
+
+    def fault_reset(self) -> None:
+        """A FaultReset pulse (Enable high, Run low, zero reference)."""
+        self.stream(0.05, run=False, reset=True)
+        self.stream(0.05, run=False)
 
     def _idle(self, seconds: float):
         time.sleep(seconds)
@@ -545,6 +804,7 @@ TROLLEY_CMD_IDX = 3 + 1
 def test_live_activation_speed_tracking_and_trolley_position(live):
     crane = live("--initial-x-m", "1.0")
     crane.wait_state(CraneState.READY)
+    crane.start()
     t_start = time.monotonic_ns()
     crane.stream(1.5, trolley=5000)                      # 0.25 m/s
     crane.stream(0.1, trolley=0)
@@ -555,14 +815,17 @@ def test_live_activation_speed_tracking_and_trolley_position(live):
     # speed vs. the analytic ramp (0.5 m/s^2) + lag (tau_c = 0.1 s), over the first second of motion
     errors = [abs(s[TROLLEY_V_IDX] - ramp_lag_response((s[0] - t0) / 1e9, 0.5, 0.25, 0.1))
               for s in active if t0 <= s[0] < t0 + 1_000_000_000]
-    assert len(errors) > 0.5 / proto.POSITION_PERIOD_S and max(errors) < 0.01   # truth at 50 Hz: > half of 1 s
+    # the PLC's speed is differenced from its encoder (0.1 mm counts, 0.05 mm noise, every 20 ms): one
+    # count per sample period (5 mm/s) on top of the 10 mm/s the drive model is held to
+    encoder_mps = CraneConfig().position_resolution_mm / 1000.0 / proto.POSITION_PERIOD_S
+    assert len(errors) > 0.5 / proto.POSITION_PERIOD_S and max(errors) < 0.01 + encoder_mps   # truth at 50 Hz
     # the trolley position on Zenoh (the world's, from the PLC's configuration on): starts at the
     # configured x and moved about 0.3 m
     positions = [TROLLEY_POSITION.unpack(p) for p in crane.taken("position")]
     positions = [p for p in positions if p[0] >= t0 - 10_000_000]      # from the motion's start
     assert positions[0][1:] == pytest.approx((1.0, 0.0, 1.5), abs=1e-4)
     assert 0.25 < positions[-1][1] - 1.0 < 0.40
-    # the CAN position feedback gives the speed by differencing (0.01 mm resolution)
+    # the CAN position feedback gives the speed by differencing (the encoder's 0.1 mm, with noise)
     # (commands every 10 ms on absolute deadlines; the last 0.5 s, after the re-acceleration from 0.2 m/s)
     feedback = []
     deadline = time.monotonic()
@@ -589,7 +852,8 @@ def test_live_activation_speed_tracking_and_trolley_position(live):
 @pytest.mark.slow
 def test_live_watchdog_trip_timing_ramp_and_reenable(live):
     crane = live()
-    crane.wait_state(CraneState.REMOTE_ACTIVE, trolley=5000)
+    crane.wait_state(CraneState.READY)
+    crane.start()
     crane.stream(1.0, trolley=5000)
     last_payload = crane.sent[-1][1]
     time.sleep(0.5)                                       # silence
@@ -612,11 +876,14 @@ def test_live_watchdog_trip_timing_ramp_and_reenable(live):
     slope = (after[-1][TROLLEY_V_IDX] - after[0][TROLLEY_V_IDX]) / ((after[-1][0] - after[0][0]) / 1e9)
     assert slope == pytest.approx(-0.5, rel=0.1)
     crane.wait_state(CraneState.FAULT, timeout_s=3.0)
-    # Enable high alone does not clear; low then high does
+    # Enable and Run high do not clear, nor does an Enable edge; a FaultReset pulse does (-> ENABLED)
     statuses = crane.stream(0.3, trolley=5000)
-    assert {s[0] for s in statuses} == {CraneState.FAULT}
     crane.stream(0.1, enable=False)
-    crane.wait_state(CraneState.REMOTE_ACTIVE, timeout_s=3.0, trolley=5000)
+    statuses += crane.stream(0.2, run=False)
+    assert {s[0] for s in statuses} == {CraneState.FAULT}
+    crane.fault_reset()
+    crane.wait_state(CraneState.ENABLED, timeout_s=3.0, run=False)
+    crane.wait_state(CraneState.REMOTE_ACTIVE, timeout_s=3.0, trolley=0)
     print(f"\nwatchdog trip {trip_ms:.2f} ms after the last valid command's receive stamp")
 
 
@@ -661,22 +928,44 @@ def test_live_garbage_flood_neither_crashes_nor_moves(live):
     assert (last[2], last[3]) == (status["rx_crc"] % 256, status["rx_stale"] % 256)
     # still serving: counter 1 is fresh
     crane.counter = 1
-    crane.wait_state(CraneState.REMOTE_ACTIVE, timeout_s=3.0, trolley=1000)
+    crane.start()
 
 
 @pytest.mark.slow
 def test_live_estop_over_zenoh(live):
     crane = live()
-    crane.wait_state(CraneState.REMOTE_ACTIVE, trolley=5000)
+    crane.wait_state(CraneState.READY)
+    crane.start()
     crane.stream(0.8, trolley=5000)
     crane.session.put(crane.keys.fault("crane"), json.dumps({"estop": True}))
     statuses = crane.stream(0.3, trolley=5000)
     assert statuses[-1][0] == CraneState.STOPPING and statuses[-1][1] & FaultBits.ESTOP
     crane.wait_state(CraneState.FAULT, timeout_s=3.0, trolley=5000)
-    crane.stream(0.05, enable=False)
-    statuses = crane.stream(0.2, trolley=5000)
+    crane.fault_reset()
+    statuses = crane.stream(0.2, run=False)
     assert statuses[-1][0] == CraneState.FAULT                   # e-stop still open
     crane.session.put(crane.keys.fault("crane"), json.dumps({"estop": False}))
-    crane.stream(0.1, enable=False)
-    crane.wait_state(CraneState.REMOTE_ACTIVE, timeout_s=3.0, trolley=5000)
+    crane.stream(0.1, run=False)
+    crane.fault_reset()
+    crane.wait_state(CraneState.ENABLED, timeout_s=3.0, run=False)
+    crane.wait_state(CraneState.REMOTE_ACTIVE, timeout_s=3.0, trolley=0)
     assert crane.truth()[-1][FAULT_IDX] == 0
+
+
+@pytest.mark.slow
+def test_live_local_switch_from_the_command_line_and_over_zenoh(live):
+    crane = live("--local")
+    crane.wait_state(CraneState.READY)
+    crane.stream(0.05, enable=False)
+    statuses = crane.stream(0.3, run=False) + crane.stream(0.3, trolley=0)   # a start-up handshake: ignored
+    assert statuses and {s[0] for s in statuses} == {CraneState.READY}
+    assert all(not s[4] & REMOTE and s[4] & DRIVE_READY and s[5] == proto.INTERFACE_VERSION for s in statuses)
+    crane.session.put(crane.keys.fault("crane"), json.dumps({"local": False}))
+    time.sleep(0.2)
+    crane.start()
+    crane.stream(0.3, trolley=2000)
+    crane.session.put(crane.keys.fault("crane"), json.dumps({"local": True}))
+    crane.stream(0.3, trolley=2000)
+    crane.wait_state(CraneState.READY, timeout_s=3.0, trolley=2000)
+    statuses = crane.stream(0.1, trolley=2000)
+    assert statuses and not statuses[-1][4] & REMOTE and statuses[-1][0] == CraneState.READY

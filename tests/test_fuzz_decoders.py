@@ -78,6 +78,7 @@ def check_state(state: IiwaState) -> None:
 def check_crane_command(cmd: crane.CraneCommand) -> None:
     assert all(isinstance(r, int) and crane.REF_RAW_MIN <= r <= crane.REF_RAW_MAX for r in cmd.refs)
     assert isinstance(cmd.enable, bool) and 0 <= cmd.counter < crane.COUNTER_MODULO
+    assert isinstance(cmd.run, bool) and isinstance(cmd.fault_reset, bool)
 
 
 def check_crane_status(status: crane.CraneStatus) -> None:
@@ -85,6 +86,8 @@ def check_crane_status(status: crane.CraneStatus) -> None:
     assert isinstance(status.limits, LimitBits)
     assert 0 <= status.crc_errors <= 255 and 0 <= status.stale_errors <= 255
     assert isinstance(status.enable_active, bool) and 0 <= status.counter < crane.COUNTER_MODULO
+    assert all(isinstance(getattr(status, attr), bool) for attr in crane.STATUS_FLAG_SIGNALS)
+    assert 0 <= status.interface_version <= crane.INTERFACE_VERSION_MAX
 
 
 def check_feedback(frame: crane.FeedbackFrame) -> None:

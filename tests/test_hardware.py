@@ -5,9 +5,11 @@ sending status and position frames).  The dry-run must send nothing on either wi
 from __future__ import annotations
 
 import itertools
+import tempfile
 import socket
 import struct
 import threading
+from pathlib import Path
 
 import can
 import numpy as np
@@ -76,11 +78,20 @@ def test_complete_bench_file_gives_every_parameter(tmp_path):
     assert "-bridge = robot +x" in setup.describe()[1]
 
 
-def test_example_bench_file_is_complete():
+def test_example_bench_file_leaves_out_only_what_only_the_user_can_know():
+    """A copy that was not filled in is refused, naming the three crane keys -- never run with guesses;
+    with them added (uncommented) it is complete."""
     from importlib import resources
 
-    b = load_bench(resources.files("rcbench.harness").joinpath("benches", "example_real.toml"))
-    assert hardware.resolve(False, b).missing == ()
+    path = resources.files("rcbench.harness").joinpath("benches", "example_real.toml")
+    missing = hardware.resolve(False, load_bench(path)).missing
+    assert len(missing) == 3 and all(k in " ".join(missing) for k in
+                                     ("crane.rated_speed_mps", "crane.robot_x_axis", "crane.robot_x_sign"))
+    filled = path.read_text().replace("# rated_speed_mps", "rated_speed_mps").replace(
+        "# robot_x_axis", "robot_x_axis").replace("# robot_x_sign", "robot_x_sign")
+    tmp = Path(tempfile.mkdtemp()) / "filled.toml"
+    tmp.write_text(filled)
+    assert hardware.resolve(False, load_bench(tmp)).missing == ()
 
 
 def test_hardware_refuses_to_assume_every_absent_key(tmp_path):
@@ -132,9 +143,11 @@ def test_bad_bench_values_name_the_key(tmp_path, edit, message):
 class FakePlc:
     """Status and position frames every 20 ms on a virtual bus; records what it receives."""
 
-    def __init__(self, channel: str, state=CraneState.READY, faults=FaultBits.NONE, bad_crc: bool = False) -> None:
+    def __init__(self, channel: str, state=CraneState.READY, faults=FaultBits.NONE, bad_crc: bool = False,
+                 remote: bool = True, drive_ready: bool = True, version: int = proto.INTERFACE_VERSION) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.state, self.faults, self.bad_crc = state, faults, bad_crc
+        self.flags = {"remote": remote, "drive_ready": drive_ready, "interface_version": version}
         self.received: list[can.Message] = []
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -142,7 +155,8 @@ class FakePlc:
     def _run(self) -> None:
         counter = 0
         while not self.stop.is_set():
-            status = proto.encode_status(CraneStatus(self.state, self.faults, LimitBits.NONE, 0, 0, False, counter))
+            status = proto.encode_status(CraneStatus(self.state, self.faults, LimitBits.NONE, 0, 0, False, counter,
+                                                     **self.flags))
             if self.bad_crc:
                 status = status[:-1] + bytes([status[-1] ^ 0xFF])
             frames = [(proto.STATUS_ID, status), *proto.encode_feedback(proto.CranePosition(0.0, 575.87, 1500.0, counter))]
@@ -220,9 +234,11 @@ def test_dry_run_all_checks_pass_and_nothing_is_sent(tmp_path):
     passed, text = run_dry(tmp_path)
     assert passed, text
     for name in ("bench file complete", "robot state stream", "kinematics: held pose", "PLC status",
-                 "PLC alive counter", "PLC CRC", "PLC position feedback", "PLC ready"):
+                 "PLC alive counter", "PLC CRC", "PLC position feedback", "PLC interface version", "PLC in Remote",
+                 "PLC DriveReady", "PLC ready"):
         assert f"PASS {name}" in text
-    assert "FAIL" not in text and "all 8 checks passed" in text
+    assert "FAIL" not in text and "all 11 checks passed" in text
+    assert "PASS PLC interface version: version 2 (rcbench crane PLC velocity interface 2.0)" in text
 
 
 def test_dry_run_refuses_a_staged_flange_mismatch(tmp_path):
@@ -249,7 +265,25 @@ def test_dry_run_reports_every_failure_not_only_the_first(tmp_path):
 def test_dry_run_plc_in_fault_is_refused_with_how_to_clear_it(tmp_path):
     passed, text = run_dry(tmp_path, plc={"state": CraneState.FAULT, "faults": FaultBits.WATCHDOG})
     assert not passed
-    assert "FAIL PLC ready: state FAULT, faults WATCHDOG (latched: clear the cause, then Enable low and high)" in text
+    assert ("FAIL PLC ready: state FAULT, faults WATCHDOG (latched: clear the cause, then a FaultReset pulse with "
+            "Enable high and zero speed)") in text
+
+
+def test_dry_run_refuses_a_plc_in_local_mode(tmp_path):
+    passed, text = run_dry(tmp_path, plc={"remote": False})
+    assert not passed
+    assert "FAIL PLC in Remote: the PLC is in Local mode (Remote = 0): switch it to Remote at the panel" in text
+    assert "PASS PLC ready" in text and "1 of 11 checks failed" in text
+
+
+def test_dry_run_refuses_a_version_1_plc_and_drives_not_ready(tmp_path):
+    passed, text = run_dry(tmp_path, plc={"version": 0, "remote": False, "drive_ready": False})
+    assert not passed
+    assert "FAIL PLC interface version: the PLC speaks interface version 0 (a version-1 PLC" in text
+    # its other bits mean something else: not read as Local or drives off (that would send the operator
+    # to the wrong switch)
+    assert "FAIL PLC DriveReady: not reported by this interface version" in text
+    assert "FAIL PLC in Remote: not reported by this interface version" in text and "Local mode" not in text
 
 
 def test_dry_run_with_an_absent_can_driver_still_checks_the_robot(tmp_path):

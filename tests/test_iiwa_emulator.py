@@ -20,7 +20,7 @@ import pytest
 from rcbench.controllers import kinematics as kin
 from rcbench.emulators import iiwa as emu
 from rcbench.emulators.iiwa import CartesianServo, IiwaConfig
-from rcbench.protocols.backplane import WIRE_EVENT, WORLD_MEASUREMENT, BackplaneConfig, open_session
+from rcbench.protocols.backplane import ARM_SETPOINT, WIRE_EVENT, WORLD_MEASUREMENT, BackplaneConfig, open_session
 from rcbench.protocols.iiwa import HOME_POSE
 from samples import world_command
 
@@ -44,7 +44,10 @@ def test_packaged_toml_is_the_dataclass_defaults():
 
 @pytest.mark.parametrize("data,key", [({"bogus": 1}, "bogus"), ({"profile": "turbo"}, "profile"),
                                       ({"command_port": 0}, "command_port"), ({"bind": "localhost"}, "bind"),
-                                      ({"max_step_mm": -1.0}, "max_step_mm"),
+                                      ({"hazard_step_mm": -1.0}, "hazard_step_mm"),
+                                      ({"robot_model": "iiwa_r2d2"}, "robot model"),
+                                      ({"flange": "media_flange_gold"}, "flange"),
+                                      ({"flange_offset_mm": -3.0}, "flange_offset_mm"),
                                       ({"joint_torque_bias_Nm": [1.0, 2.0]}, "joint_torque_bias_Nm"),
                                       ({"faults": {"loss_pct": 150}}, "loss_pct")])
 def test_config_errors_name_the_key(data, key):
@@ -56,12 +59,77 @@ def test_flags_override_the_toml():
     parser = __import__("argparse").ArgumentParser()
     emu.add_arguments(parser)
     args = parser.parse_args(["--profile", "fast", "--servo", "smartservo", "--command-port", "31299",
-                              "--force-noise-nm", "0.7", "--loss-pct", "5", "--freeze"])
+                              "--joint-torque-noise-nm", "0.7", "--loss-pct", "5", "--freeze"])
     config = emu.config_from_args(args)
     assert (config.profile, config.servo, config.command_port, config.joint_torque_noise_Nm) == \
         ("fast", "smartservo", 31299, 0.7)
     assert config.faults.loss_pct == 5.0 and config.faults.freeze
     assert config.state_port == 30008     # untouched: the TOML's value
+
+
+@pytest.mark.parametrize("model, flange_mm", [("iiwa14_r820", 0.0), ("iiwa14_r820", 35.0), ("iiwa7_r800", 61.0)])
+def test_the_application_holds_the_cartesian_home_in_its_own_flange_frame(model, flange_mm):
+    """Joints at start: the inverse kinematics of the Cartesian home with the robot's own model and media
+    flange, so a harness that assumes another flange computes another pose from the same joints."""
+    config = IiwaConfig(robot_model=model, flange_offset_mm=flange_mm)
+    robot = emu.IiwaEmulator(BackplaneConfig("iiwa-test-units"), config)
+    p, r = kin.make_kinematics(model, flange_offset_mm=flange_mm).forward(robot.q)
+    assert p == pytest.approx(HOME_P, abs=1e-9) and r == pytest.approx(DOWN, abs=1e-9)
+    assumed, _ = kin.DEFAULT_KINEMATICS.forward(robot.q)         # iiwa 14, no media flange
+    if (model, flange_mm) != ("iiwa14_r820", 0.0):
+        assert np.linalg.norm(assumed - HOME_P) > 0.01
+    flags = __import__("argparse").ArgumentParser()
+    emu.add_arguments(flags)
+    from_flags = emu.config_from_args(flags.parse_args(["--robot-model", model, "--flange-offset-mm", str(flange_mm)]))
+    assert from_flags.kinematics == config.kinematics
+
+
+class _Collect:
+    """Stands in for a publisher: keeps what is put."""
+
+    def __init__(self):
+        self.items = []
+
+    def put(self, payload):
+        self.items.append(payload)
+
+    add = lambda self, t_ns, payload: self.items.append(payload)   # noqa: E731  (the batch's interface)
+
+
+def _offline_robot(**config):
+    robot = emu.IiwaEmulator(BackplaneConfig("iiwa-test-units"), IiwaConfig(seed=1, **config))
+    robot._rx_pub, robot._setpoint_pub = _Collect(), _Collect()
+    return robot
+
+
+def test_every_48_byte_destination_is_executed_and_a_far_one_is_a_hazard():
+    robot = _offline_robot()
+    source = ("127.0.0.1", 1)
+    for dx_mm in (0.0, 1.0, 2.0, 102.0, 103.0):
+        robot._handle_command(10, command(HOME_POSE.x_mm + dx_mm), source)
+        robot._forward_setpoint()
+    verdicts = [WIRE_EVENT.unpack(p)[4] for p in robot._rx_pub.items]
+    assert verdicts == [emu.CommandVerdict.VALID] * 3 + [emu.CommandVerdict.HAZARD_STEP, emu.CommandVerdict.VALID]
+    assert robot.hazards == 1 and robot.largest_step_mm == pytest.approx(100.0)
+    assert ARM_SETPOINT.unpack(robot._setpoint_pub.items[-1])[1] * 1000.0 == pytest.approx(HOME_POSE.x_mm + 103.0)
+    assert not robot.stopped and len(robot._setpoint_pub.items) == 5        # all five went to the servo
+    # a turn of the flange beyond 0.05 rad is a hazard too
+    robot._handle_command(10, command(HOME_POSE.x_mm + 103.0, abc=(math.pi + 0.2, 0.0, math.pi)), source)
+    assert WIRE_EVENT.unpack(robot._rx_pub.items[-1])[4] == emu.CommandVerdict.HAZARD_STEP and robot.hazards == 2
+
+
+@pytest.mark.parametrize("datagram, reason", [
+    (struct.pack("<6d", HOME_POSE.x_mm, math.inf, *HOME_POSE.as_tuple()[2:]), "non_finite"),
+    (struct.pack("<6d", 1500.0, *HOME_POSE.as_tuple()[1:]), "unreachable")])
+def test_a_non_finite_or_unreachable_destination_ends_the_application_offline(datagram, reason):
+    robot = _offline_robot()
+    robot._handle_command(10, command(HOME_POSE.x_mm + 2.0), ("127.0.0.1", 1))
+    robot._handle_command(20, datagram, ("127.0.0.1", 1))      # before the set-point was forwarded
+    assert robot.stopped and robot.end_reason.startswith(reason) and robot._exit_code == emu.EXIT_APPLICATION_ERROR
+    hold = ARM_SETPOINT.unpack(robot._setpoint_pub.items[-1])
+    assert hold[-1] == 1 and len(robot._setpoint_pub.items) == 1   # the arm holds where it is; nothing else
+    robot._handle_command(30, command(HOME_POSE.x_mm), ("127.0.0.1", 1))
+    assert WIRE_EVENT.unpack(robot._rx_pub.items[-1])[4] == emu.CommandVerdict.STOPPED
 
 
 def _servo(tau=0.02, vmax=0.5, amax=5.0):
@@ -340,7 +408,7 @@ def session_keys(bench):
 
 
 @pytest.mark.slow
-def test_malformed_flood_is_ignored_counted_and_causes_no_motion(start_emulator):
+def test_datagrams_of_another_length_are_ignored_counted_and_cause_no_motion(start_emulator):
     r = start_emulator("flood", 31220, 17020, "--profile", "fast")
     session = open_session(BackplaneConfig(r.bench, 17020), None)
     import zenoh
@@ -350,37 +418,25 @@ def test_malformed_flood_is_ignored_counted_and_causes_no_motion(start_emulator)
         rx_sub = session.declare_subscriber(keys.wire_rx("iiwa"), zenoh.handlers.FifoChannel(4096))
         r.recv_state()
         time.sleep(0.5)       # let the Zenoh subscribers connect
-        sent = 0
         for n in range(301):
             if n != 48:
                 r.send(bytes(n))
-                sent += 1
             if n % 100 == 99:
                 time.sleep(0.01)   # a flood, but within the socket buffer (the count must be exact)
-        for i in range(6):
-            for bad in (math.nan, math.inf, -math.inf):
-                values = list(HOME_POSE.as_tuple())
-                values[i] = bad
-                r.send(struct.pack("<6d", *values))
-        r.send(command(HOME_POSE.x_mm + 100.0))      # a 100 mm jump: refused
-        r.send(command(1500.0))                       # unreachable and a jump
         time.sleep(0.3)
         p, _ = joints_fk(r.latest_state())
         assert p == pytest.approx(HOME_P, abs=1e-6)   # no motion
         time.sleep(0.3)
         status = json.loads(bytes(status_sub.try_recv().payload.to_bytes()))
         assert r.proc.poll() is None
-        verdicts = status["rx_verdicts"]
-        assert verdicts["wrong_length"] == 300 and verdicts["non_finite"] == 18
-        assert verdicts["step_too_large"] == 2 and verdicts["valid"] == 0
+        assert status["rx_verdicts"]["wrong_length"] == 300 and status["rx_verdicts"]["valid"] == 0
         assert status["connected"] is False
         events = []
         while (s := rx_sub.try_recv()) is not None:
             events += WIRE_EVENT.unpack_many(bytes(s.payload.to_bytes()))
-        assert len(events) == 320
-        assert {e[4] for e in events} == {1, 2, 4}
         assert sorted(e[2] for e in events if e[4] == 1) == [n for n in range(301) if n != 48]
-        # and a valid command is still taken after the flood
+        assert len(events) == 300
+        # and a command is still taken after the flood
         r.send(command(HOME_POSE.x_mm, z_mm=HOME_POSE.z_mm, abc=(math.pi, 0.0, math.pi)))
         time.sleep(0.3)
         status = json.loads(bytes(status_sub.try_recv().payload.to_bytes()))
@@ -390,22 +446,51 @@ def test_malformed_flood_is_ignored_counted_and_causes_no_motion(start_emulator)
 
 
 @pytest.mark.slow
-def test_unreachable_command_is_refused(start_emulator):
-    # with the jump limit out of the way, a pose beyond the reach is refused as unreachable
-    r = start_emulator("reach", 31230, 17030, "--profile", "fast", "--max-step-mm", "1000")
+def test_a_far_destination_is_executed_at_the_servos_limits_and_recorded_as_a_hazard(start_emulator):
+    """The Sunrise application copies any 48-byte datagram into the servo's destination: a 100 mm jump
+    is executed (at the 0.5 m/s Cartesian limit: ~0.2 s), not refused; the hazard is in the events."""
+    r = start_emulator("jump", 31225, 17025, "--profile", "fast")
     r.recv_state()
-    r.send(command(1200.0))
-    time.sleep(0.2)
-    p, _ = joints_fk(r.latest_state())
-    assert p == pytest.approx(HOME_P, abs=1e-6)
-    time.sleep(0.2)
-    r.send(command(HOME_POSE.x_mm + 1.0))
-    time.sleep(0.3)
-    p, _ = joints_fk(r.latest_state())
-    assert p[0] * 1000 == pytest.approx(HOME_POSE.x_mm + 1.0, abs=0.05)   # refused, then the valid one
+    r.send(command(HOME_POSE.x_mm))                   # connected, where it stands
+    time.sleep(0.05)
+    t0 = time.monotonic()
+    r.send(command(HOME_POSE.x_mm + 100.0))
+    trace = []
+    while time.monotonic() - t0 < 0.6:
+        t, data, _ = r.recv_state()
+        trace.append((time.monotonic() - t0, joints_fk(data)[0][0] * 1000.0 - HOME_POSE.x_mm))
+    xs = np.array([x for _, x in trace])
+    assert xs[-1] == pytest.approx(100.0, abs=0.05)  # executed
+    t_half = next(t for t, x in trace if x >= 50.0)
+    assert 0.08 < t_half < 0.3                       # at the servo's speed limit, not one step
     r.proc.terminate()
     r.proc.wait(5)
-    assert '"verdict": "unreachable"' in r.proc.stderr.read().decode()
+    stderr = r.proc.stderr.read().decode()
+    hazard = next(json.loads(line[line.index("{"):]) for line in stderr.splitlines() if "HAZARD" in line)
+    assert hazard["kind"] == "hazard" and hazard["step_mm"] == pytest.approx(100.0, abs=0.01)
+    assert hazard["hazard_step_mm"] == 5.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("what, datagram", [
+    ("non_finite", struct.pack("<6d", HOME_POSE.x_mm, math.nan, *HOME_POSE.as_tuple()[2:])),
+    ("unreachable", command(1200.0))])
+def test_a_non_finite_or_unreachable_destination_ends_the_application(start_emulator, what, datagram):
+    """As the exception handler of the robot's loop: the motion stops, state stops, exit code 4."""
+    r = start_emulator(f"end-{what}", 31230 if what == "unreachable" else 31235,
+                       17030 if what == "unreachable" else 17035, "--profile", "fast")
+    r.recv_state()
+    r.send(command(HOME_POSE.x_mm + 1.0))
+    time.sleep(0.2)
+    r.send(datagram)
+    assert r.proc.wait(5) == emu.EXIT_APPLICATION_ERROR
+    stderr = r.proc.stderr.read().decode()
+    ended = next(json.loads(line[line.index("{"):]) for line in stderr.splitlines() if "application ended" in line)
+    assert ended["reason"] == what and ended["exit_code"] == emu.EXIT_APPLICATION_ERROR
+    r.sock.settimeout(0.2)
+    with pytest.raises(socket.timeout):              # no state after the end (the last queued ones drained)
+        while True:
+            r.sock.recvfrom(4096)
 
 
 @pytest.mark.slow
@@ -444,14 +529,16 @@ def test_no_command_timeout_is_reset_by_any_datagram_as_the_sockets_receive_time
 
 
 @pytest.mark.slow
-def test_no_command_watchdog_default_10_s_from_start(start_emulator):
-    r = start_emulator("wd10", 31250, 17050)
+def test_no_command_watchdog_counts_from_start(start_emulator):
+    """Never a datagram: the timeout runs from the start (1 s here; the 10 s default is the TOML's,
+    `test_packaged_toml_is_the_dataclass_defaults`)."""
+    r = start_emulator("wd10", 31250, 17050, "--no-command-timeout-s", "1.0")
     r.recv_state()
     t0 = time.monotonic()
     rc = r.proc.wait(20)
     elapsed = time.monotonic() - t0
     assert rc == 3
-    assert 9.0 < elapsed < 11.0
+    assert 0.5 < elapsed < 2.5
     assert '"connected": false' in r.proc.stderr.read().decode()
 
 

@@ -270,3 +270,50 @@ def test_rcbench_emulate_all_wires_the_bench_together(tmp_path):
     assert proc.returncode == 0, err
     for name in ("plant", "iiwa", "crane"):
         assert f"{name}: exited with code 0" in out
+
+
+def test_rcbench_emulate_live_serves_the_emulators_channels_and_records_them(tmp_path):
+    """`rcbench emulate all --live`: the recorder (a harness part the launcher is handed, never imports)
+    serves what the emulators publish to the Foxglove app, and keeps it in the MCAP file."""
+    from foxglove_ws import WsClient
+    from rcbench.harness.analysis import load_recording
+
+    mcap = tmp_path / "emulate.mcap"
+    proc = subprocess.Popen(
+        [PYTHON, "-m", "rcbench", "emulate", "all", "--bench", "emu-live", "--base-port", "17340",
+         "--live", "0", "--record", str(mcap), "--log-dir", str(tmp_path),
+         "--iiwa-args", "--command-port 32010 --state-port 32011 --no-command-timeout-s 120",
+         "--crane-args", "--channel udp_multicast:239.74.163.2:43310"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    reader = _LineReader(proc.stdout)
+    try:
+        line = reader.wait_for("live: open ws://127.0.0.1:", 40.0)
+        port = int(line.split("ws://127.0.0.1:")[1].split()[0])
+        ws = WsClient(port)
+        assert ws.status.startswith("HTTP/1.1 101")
+        channels: dict = {}
+        deadline = time.monotonic() + 10
+        while "/plant/truth" not in channels and time.monotonic() < deadline:
+            op, data = ws.frame()
+            if op == 1 and (body := __import__("json").loads(data)).get("op") == "advertise":
+                channels.update({c["topic"]: c for c in body["channels"]})
+        truth = channels["/plant/truth"]
+        ws.send_json({"op": "subscribe", "subscriptions": [{"id": 3, "channelId": truth["id"]}]})
+        got = None
+        while got is None and time.monotonic() < deadline:
+            op, data = ws.frame()
+            if op == 2 and data[0] == 1:
+                got = int.from_bytes(data[1:5], "little")
+        assert got == 3, "a /plant/truth message reached the Foxglove client"
+        time.sleep(0.6)         # three of the emulators' 5 Hz statuses into the file, whatever the timing
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)
+        out = reader.rest()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, proc.stderr.read()[-2000:]
+    assert f"recorded {mcap}" in out
+    rec = load_recording(mcap, topics=None)
+    assert rec.counts.get("/plant/truth", 0) > 10 and rec.counts.get("/emulator/iiwa/status", 0) > 0, rec.counts

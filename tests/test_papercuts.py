@@ -136,3 +136,42 @@ def test_analyze_summary_says_invalid_when_no_attempt_was_valid(code, word):
     """exit 3 (no valid attempt) must not read "FAIL": the controllers were not judged."""
     text = analyze_cmd.suite_verdict_text(SimpleNamespace(exit_code=lambda: code))
     assert word in text and (code != 3 or "FAIL" not in text)
+
+
+def test_design_exit_code_counts_the_discretised_design_too(capsys):
+    """Continuous-time stable, but Euler at dt = 1 s is not: exit 1, as the printed verdict says."""
+    assert cli.main(["design", "--robot-K", "2000", "--dt", "1", "--no-figure"]) == 1
+    assert "-> UNSTABLE" in capsys.readouterr().out
+    assert cli.main(["design", "--no-figure"]) == 0
+
+
+@pytest.mark.parametrize("dt, said", [("0.05", "the simulation diverged at --dt 0.05 s with --method euler"),
+                                      ("100", "--dt: a step of more than 0 and at most 1 s"),
+                                      ("0", "--dt: a step of more than 0 and at most 1 s")])
+def test_simulate_names_a_diverged_or_impossible_step_under_its_flag(dt, said, tmp_path, capsys):
+    assert cli.main(["simulate", "--only", "paper", "--dt", dt, "--out", str(tmp_path / "sim")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and said in err[0] and not (tmp_path / "sim").exists()
+
+
+@pytest.mark.parametrize("argv, field, value", [
+    (["fault", "crane", "--timeout-s", "5", "estop=true"], "settings", ["estop=true"]),
+    (["analyze", "A.mcap", "--no-report", "B.mcap"], "files", ["A.mcap", "B.mcap"]),
+    (["-v", "emulate", "iiwa", "--profile", "fast", "crane"], "emulators", ["iiwa", "crane"])])
+def test_options_may_stand_between_a_sub_commands_positional_arguments(argv, field, value):
+    args = cli.parse(cli.build_parser(argv), argv)
+    assert getattr(args, field) == value and args.verbose is (argv[0] == "-v")
+
+
+def test_a_wrong_option_after_a_sub_command_is_that_sub_commands_error(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["analyze", "A.mcap", "--jsn"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == "rcbench analyze: error: unrecognized arguments: --jsn"
+
+
+def test_an_unknown_option_before_the_sub_command_is_still_an_error(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--bogus", "design"])
+    assert exc.value.code == 2 and "unrecognized arguments: --bogus" in capsys.readouterr().err

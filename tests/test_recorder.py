@@ -16,6 +16,7 @@ from mcap.stream_reader import StreamReader
 from rcbench.harness import recording_schema as rs
 from rcbench.harness.recorder import Recorder, default_metadata
 from rcbench.protocols.backplane import BackplaneConfig, WIRE_EVENT, open_session, payload_digest
+from foxglove_ws import WsClient
 
 CYCLE_FMT = "<qq" + "d" * 14 + "BBB"       # written out here on purpose: not taken from the schema module
 
@@ -218,18 +219,25 @@ def test_zenoh_telemetry_recorded_with_receive_time(tmp_path):
         pub_ev.put(json.dumps({"t_ns": time.monotonic_ns(), "level": "warning", "emulator": "iiwa",
                                "message": "datagram ignored", "length": 47}))
         session.put(keys.truth("iiwa"), b"\x01\x02\x03")
+        # a batch (SampleBatch: several samples in one put): each sample at its own time on the timeline
+        t_batch = time.monotonic_ns()
+        batch = [WIRE_EVENT.pack(t_batch - (5 - k) * 10_000_000, 30002, 48, 9000 + k, 0) for k in range(5)]
+        pub_rx.put(b"".join(batch))
         time.sleep(0.5)
     finally:
         session.close()
     stats = rec.close()
-    assert stats.zenoh_samples >= 22
-    got, logs, raw = [], [], []
+    assert stats.zenoh_samples >= 23
+    got, logs, raw, batched = [], [], [], []
     with open(tmp_path / "z.mcap", "rb") as f:
         reader = make_reader(f)
         recording = next(m for m in reader.iter_metadata() if m.name == "recording").metadata
         offset = int(recording["monotonic_to_utc_offset_ns"])
         for sch, ch, msg in reader.iter_messages():
-            if ch.topic == "/emulator/iiwa/wire_rx":
+            if ch.topic == "/emulator/iiwa/wire_rx" and msg.data in batch:
+                assert msg.log_time - offset == struct.unpack_from("<q", msg.data)[0]   # its own stamp
+                batched.append(msg.data)
+            elif ch.topic == "/emulator/iiwa/wire_rx":
                 got.append(msg.data)
                 assert msg.log_time - offset >= struct.unpack_from("<q", msg.data)[0]   # own receive time
             elif ch.topic == "/emulator/iiwa/events":
@@ -238,6 +246,7 @@ def test_zenoh_telemetry_recorded_with_receive_time(tmp_path):
             elif ch.topic == "/emulator/iiwa/truth":
                 raw.append(msg.data)
     assert got == sent                                           # stored verbatim
+    assert batched == batch                                      # one message per sample
     assert logs[0]["level"] == 3 and logs[0]["name"] == "iiwa" and '"length": 47' in logs[0]["message"]
     assert raw == [rs.encode_raw(bp.keys.truth("iiwa"), b"\x01\x02\x03")]
 
@@ -318,47 +327,6 @@ def test_decoded_channels_beside_the_raw_records(tmp_path):
         assert len(msgs["/scene/entities"]) == len(scene)
 
 
-class _WsClient:
-    """The least WebSocket client that speaks to the Foxglove server (no extra dependency)."""
-
-    def __init__(self, port, subprotocol="foxglove.sdk.v1"):
-        import base64
-        import socket
-
-        self.sock = socket.create_connection(("127.0.0.1", port), timeout=10)
-        key = base64.b64encode(os.urandom(16)).decode()
-        self.sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                           f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-                           f"Sec-WebSocket-Protocol: {subprotocol}\r\n\r\n").encode())
-        head = b""
-        while b"\r\n\r\n" not in head:
-            head += self.sock.recv(1)
-        self.status = head.split(b"\r\n", 1)[0].decode()
-
-    def _exact(self, n):
-        buf = b""
-        while len(buf) < n:
-            chunk = self.sock.recv(n - len(buf))
-            assert chunk, "connection closed"
-            buf += chunk
-        return buf
-
-    def frame(self):
-        b0, b1 = self._exact(2)
-        n = b1 & 0x7F
-        if n == 126:
-            (n,) = struct.unpack(">H", self._exact(2))
-        elif n == 127:
-            (n,) = struct.unpack(">Q", self._exact(8))
-        return b0 & 0x0F, self._exact(n)
-
-    def send_json(self, body):
-        data = json.dumps(body).encode()
-        mask = os.urandom(4)
-        head = bytes([0x81, 0x80 | 126]) + struct.pack(">H", len(data)) if len(data) >= 126 else bytes([0x81, 0x80 | len(data)])
-        self.sock.sendall(head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data)))
-
-
 def _listening_addresses(port):
     out = set()
     for line in open("/proc/net/tcp").read().splitlines()[1:]:
@@ -378,7 +346,7 @@ def test_live_server_serves_the_recorded_channels_on_loopback(tmp_path):
         t0 = time.monotonic_ns()
         rec.cycle(*_cycle_values(0, t0))
         rec.flush()
-        ws = _WsClient(port)
+        ws = WsClient(port)
         assert ws.status.startswith("HTTP/1.1 101")
         channels = {}
         deadline = time.monotonic() + 10

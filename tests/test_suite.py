@@ -100,3 +100,16 @@ def test_bench_file_rejects_bad_address(tmp_path):
                  '[crane]\nchannel = "vcan0"\nrated_speed_mps = { bridge = 1.0, trolley = 1.0, hoist = 0.1 }\n')
     with pytest.raises(SuiteError, match="robot.ip: expected an IP address, got 'robot.local'"):
         load_bench(p)
+
+
+def test_the_command_step_limit_is_the_iiwa_emulators_hazard_threshold():
+    """The suites' robot_command_step_max_mm and the emulated robot's hazard_step_mm are one figure: a
+    trial that passes never made the emulator record a hazard, and a hazard always fails the trial."""
+    from pathlib import Path
+
+    from rcbench.emulators.iiwa import IiwaConfig
+
+    short = Path(__file__).parent / "data" / "short_suite.toml"
+    for suite in (load_suite(), load_suite(short)):
+        limit = suite.trials[0].criteria["robot_command_step_max_mm"]
+        assert limit.max == IiwaConfig().hazard_step_mm == IiwaConfig.from_toml().hazard_step_mm

@@ -24,6 +24,12 @@ def supervisor() -> Supervisor:
 
 def test_a_quiet_cycle_runs():
     assert supervisor().check(QUIET) is None
+    assert supervisor().check(replace(QUIET, crane_state=2, crane_remote=True)) is None   # REMOTE_ACTIVE
+
+
+def test_a_latched_fault_is_named_before_the_state_it_causes():
+    stop = supervisor().check(replace(QUIET, crane_faults=1, crane_fault_names="WATCHDOG", crane_state=4))
+    assert stop.reason == "crane PLC reports fault(s) WATCHDOG"      # not also "not running": one reason
 
 
 @pytest.mark.parametrize("change, code, words", [
@@ -35,6 +41,10 @@ def test_a_quiet_cycle_runs():
     (dict(last_state_ns=None), StopCode.STATE_LOST, "last never"),
     (dict(last_crane_status_ns=NOW_NS - 150_000_000), StopCode.CRANE_STATUS_LOST, "within 100 ms (last 150.0 ms ago)"),
     (dict(crane_faults=1, crane_fault_names="WATCHDOG"), StopCode.CRANE_FAULT, "fault(s) WATCHDOG"),
+    (dict(crane_state=5), StopCode.CRANE_FAULT, "crane PLC not running: state ENABLED"),
+    (dict(crane_state=1, crane_remote=False), StopCode.CRANE_FAULT, "state READY, in Local mode (switch it to Remote)"),
+    (dict(crane_state=2, crane_remote=False), StopCode.CRANE_FAULT, "state REMOTE_ACTIVE, in Local mode"),
+    (dict(crane_state=1, crane_interlock=True), StopCode.CRANE_FAULT, "its zero-reference interlock refused a start"),
     (dict(dead_emulators=("iiwa",)), StopCode.EMULATOR_DEAD, "iiwa lost liveliness"),
     (dict(force_N=math.nan), StopCode.NONFINITE, "force is not finite (nan)"),
 ])

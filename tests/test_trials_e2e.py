@@ -145,7 +145,9 @@ def test_controller_stalled_15_ms_once_in_each_attempt_fails_on_its_overruns(tmp
     code, result = _analyze_json(out / "trials.mcap")
     decided = deciding_attempt(result, "short")
     overruns = [c for c in decided["criteria"] if c["name"] == "loop_overruns"][0]
-    assert decided["status"] == "FAIL" and overruns["passed"] is False and overruns["measured"] >= 3, overruns
+    # a 15 ms hang while the loop sleeps for deadline D wakes it 11-15 ms after D: D is served late and
+    # the 2 or 3 deadlines after it are skipped, each counted (3 or more if it hung while computing)
+    assert decided["status"] == "FAIL" and overruns["passed"] is False and overruns["measured"] >= 2, overruns
     watchdog = [c for c in decided["criteria"] if c["name"] == "watchdog_trips"][0]
     assert watchdog["measured"] == 0
     assert proc.returncode == 1 == code
