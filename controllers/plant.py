@@ -47,6 +47,8 @@ CONTACT_MODES = ("push", "grip")
 # --- validation --------------------------------------------------------------------------------------
 
 def _finite(name: str, value: float) -> float:
+    if type(value) is float and math.isfinite(value):     # the common case, first: the world steps 1000/s
+        return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{name} must be a number, got {value!r}")
     value = float(value)
@@ -385,7 +387,14 @@ class DynamicPendulum:
 
     def _alpha(self, theta: float, omega: float, ee_x: float, ee_v: float, xc: float, vc: float,
                accel: float) -> float:
+        """θ'' (eq. of the pendulum with the contact force); :meth:`_contact` written out, sharing sin θ
+        and cos θ (four calls per RK4 step, a thousand steps a second in the world)."""
         p = self.params
-        force, _ = self._contact(theta, omega, ee_x, ee_v, xc, vc)
-        c = math.cos(theta)
-        return (-p.g_mps2 * math.sin(theta) - accel * c + force * c / p.mass_kg) / p.rope_m
+        s, c = math.sin(theta), math.cos(theta)
+        x_p = xc + p.rope_m * s
+        v_p = vc + p.rope_m * c * omega
+        delta = ee_x - (x_p + self.offset_m)
+        force = p.contact_stiffness_N_per_m * delta + p.contact_damping_Ns_per_m * (ee_v - v_p)
+        if p.contact != "grip":
+            force = 0.0 if delta < 0.0 else max(0.0, force)
+        return (-p.g_mps2 * s - accel * c + force * c / p.mass_kg) / p.rope_m

@@ -270,6 +270,7 @@ class CartesianServo:
         self.rotation = np.array(rotation, dtype=float)
         self.target_rotation = self.rotation.copy()
         self._rotation_settled = True
+        self._target_rotation_given: np.ndarray | None = None
         self.tau_s = tau_s
         self.max_speed_mps = max_speed_mps
         self.max_accel_mps2 = max_accel_mps2
@@ -322,9 +323,13 @@ class CartesianServo:
                 self._target_v = [0.0, 0.0, 0.0]
         self._target_time_s = self.time_s
         self._target = position
-        if not np.array_equal(rotation, self.target_rotation):
-            self.target_rotation = np.array(rotation, dtype=float)
-            self._rotation_settled = False
+        # the same matrix object as last time is the same orientation (callers pass a cached matrix and
+        # never change it in place): the comparison is skipped at 250 set-points a second
+        if rotation is not self._target_rotation_given:
+            self._target_rotation_given = rotation
+            if not np.array_equal(rotation, self.target_rotation):
+                self.target_rotation = np.array(rotation, dtype=float)
+                self._rotation_settled = False
 
     def hold(self) -> None:
         """Stop where it is (target := current pose, velocity := 0)."""
@@ -650,7 +655,7 @@ class IiwaEmulator(Emulator):
         rotation = self._last_rotation
         checked_p, checked_r = self._checked_pose
         if (math.dist(position, checked_p) > IK_RECHECK_M
-                or kin.rotation_angle_between(checked_r, rotation) > IK_RECHECK_RAD):
+                or (checked_r is not rotation and kin.rotation_angle_between(checked_r, rotation) > IK_RECHECK_RAD)):
             self.ik_checks += 1
             try:
                 self.kinematics.inverse((position, rotation), self.q, self.config.elbow_angle_rad)

@@ -175,6 +175,8 @@ class WorldArm:
 
     def __init__(self, config: dict[str, Any]) -> None:
         self.instance = None
+        self._abc: tuple | None = None          # the last set-point's orientation and its matrix
+        self._rotation: np.ndarray | None = None
         self.configure(config, reset=True)
 
     def configure(self, config: dict[str, Any], reset: bool) -> None:
@@ -197,7 +199,9 @@ class WorldArm:
         if hold:
             self.servo.hold()
         else:
-            self.servo.set_target(np.array([x, y, z]), kin.euler_zyx_to_matrix(a, b, c))
+            if (a, b, c) != self._abc:      # set-points mostly keep their orientation: convert it once
+                self._abc, self._rotation = (a, b, c), kin.euler_zyx_to_matrix(a, b, c)
+            self.servo.set_target((x, y, z), self._rotation)
 
 
 class WorldDrives:

@@ -648,36 +648,31 @@ class _Live:
 
 
 class _ZenohTap:
-    """Subscribes to the bench's keys; a thread stamps each sample on receipt and queues it."""
+    """Subscribes to the bench's keys; each sample is stamped on receipt and queued by Zenoh's own
+    receive thread (a callback: no thread of ours wakes per sample; the writer drains the queue)."""
 
     def __init__(self, backplane: BackplaneConfig) -> None:
-        import zenoh
-
         from rcbench.protocols.backplane import open_session
 
         self.queue: deque = deque()
         self.session = open_session(backplane, "recorder")
-        self.sub = self.session.declare_subscriber(backplane.keys.everything, zenoh.handlers.FifoChannel(1 << 16))
-        self._stop = False
-        self.thread = threading.Thread(target=self._run, name="zenoh-tap", daemon=True)
-        self.thread.start()
-
-    def _run(self) -> None:
-        while not self._stop:
-            try:
-                sample = self.sub.recv()
-            except Exception:        # the session closed: the channel is disconnected
-                return
-            self.queue.append((time.monotonic_ns(), str(sample.key_expr), bytes(sample.payload.to_bytes())))
+        append, now_ns = self.queue.append, time.monotonic_ns
+        self.sub = self.session.declare_subscriber(
+            backplane.keys.everything,
+            lambda sample: append((now_ns(), str(sample.key_expr), sample.payload.to_bytes())))
 
     def close(self) -> None:
-        self._stop = True
         try:
             self.sub.undeclare()
             self.session.close()
         except Exception:
             pass
-        self.thread.join(timeout=2.0)
+
+
+#: The writer drains the pipe and the Zenoh queue this often, not on every arrival: nothing waits on
+#: it, and a process that wakes a few hundred times a second costs the bench's two CPUs run-queue wait
+#: (the pipe holds ~1 s of data, the queue is unbounded).
+WRITER_DRAIN_PERIOD_S = 0.02
 
 
 def _writer_main(read_fd: int) -> int:
@@ -727,6 +722,8 @@ def _writer_main(read_fd: int) -> int:
             writer.mcap.flush()          # finishes the chunk: on disk (page cache) from here on
             writer.check_clock()
             last_flush = now
+        if not eof:
+            stop.wait(WRITER_DRAIN_PERIOD_S)
     if tap is not None:
         tap.close()
         while tap.queue:

@@ -346,16 +346,23 @@ class FeedbackFrame:
 
 # --- encode / decode -----------------------------------------------------------------------------
 
+_FAULT_SIGNAL_BITS = tuple((int(bit), name) for bit, name in FAULT_SIGNALS.items())
+_LIMIT_SIGNAL_BITS = tuple((int(bit), name) for bit, name in LIMIT_SIGNALS.items())
+
+
 def _check_counter(counter: int) -> None:
     if not (isinstance(counter, int) and 0 <= counter < COUNTER_MODULO):
         raise ValueError(f"alive counter must be an int in 0..{COUNTER_MODULO - 1}, got {counter!r}")
 
 
 def _seal(message, signals: dict[str, int]) -> bytes:
-    """Encode raw signal values with Crc = 0, then put the CRC of bytes 0..6 into byte 7."""
+    """Encode raw signal values with Crc = 0, then put the CRC of bytes 0..6 into byte 7.
+
+    Not cantools' ``strict`` check: every encoder here checks (or saturates) its own values first, and the
+    check costs two thirds of an encode -- 150 frames a second in the PLC, 100 in the control loop."""
     signals["Crc"] = 0
     try:
-        body = bytearray(message.encode(signals, scaling=False, strict=True))
+        body = bytearray(message.encode(signals, scaling=False, strict=False))
     except (cantools.database.EncodeError, ValueError) as exc:
         raise ValueError(f"{message.name}: cannot encode {signals}: {exc}") from exc
     body[CRC_BYTE] = crc8(body[:CRC_BYTE])
@@ -397,15 +404,16 @@ def encode_status(status: CraneStatus) -> bytes:
     version = status.interface_version
     if isinstance(version, bool) or not isinstance(version, int) or not 0 <= version <= INTERFACE_VERSION_MAX:
         raise ValueError(f"interface version must be an int in 0..{INTERFACE_VERSION_MAX}, got {version!r}")
-    signals = {"State": int(status.state), "CrcErrorCount": status.crc_errors % 256,
+    signals = {"State": int(CraneState(status.state)), "CrcErrorCount": status.crc_errors % 256,
                "StaleCounterCount": status.stale_errors % 256, "AliveCounter": status.counter,
                "InterfaceVersion": version}
     for attr, name in STATUS_FLAG_SIGNALS.items():
         signals[name] = int(bool(getattr(status, attr)))
-    for bit, name in FAULT_SIGNALS.items():
-        signals[name] = int(bool(status.faults & bit))
-    for bit, name in LIMIT_SIGNALS.items():
-        signals[name] = int(bool(status.limits & bit))
+    faults, limits = int(status.faults), int(status.limits)      # plain ints: IntFlag's & is slow
+    for bit, name in _FAULT_SIGNAL_BITS:
+        signals[name] = 1 if faults & bit else 0
+    for bit, name in _LIMIT_SIGNAL_BITS:
+        signals[name] = 1 if limits & bit else 0
     return _seal(_STATUS, signals)
 
 
