@@ -120,7 +120,7 @@ def state_used_by_cycle(cyc: np.ndarray) -> np.ndarray:
 def cycle_can_commands(rec, window_ns: int) -> dict:
     """The CAN commands sent by a control cycle: their cycle's wake, the arrival stamp of the state that
     cycle used, and the PLC's receipt (-1: never received)."""
-    from rcbench.harness.analysis import match_latency_ns
+    from rcbench.harness.verdict.analysis import match_latency_ns
 
     tim = rec.array("/control/timing")
     cyc = rec.array("/control/cycle")
@@ -141,7 +141,7 @@ def cycle_can_commands(rec, window_ns: int) -> dict:
 
 def force_to_crane(rec, truth: np.ndarray, window_ns: int) -> dict:
     """Every figure of the module docstring, as plain data (ms); ``truth``: :func:`iiwa_truth` of the file."""
-    from rcbench.harness.analysis import match_latency_ns
+    from rcbench.harness.verdict.analysis import match_latency_ns
 
     out: dict = {}
     can = cycle_can_commands(rec, window_ns)

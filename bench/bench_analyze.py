@@ -1,7 +1,7 @@
 """`analyze` of a 1-hour, 1 kHz recording (design.md §9: <= 30 s), a file like a real suite's.
 
 Generates the file with the real Recorder, schemas and encodings (``write_real_rate_run`` in
-harness/synthetic_recording.py): the shipped suite at period_s = 1 ms, its trials repeated for an hour
+harness/recording/synthetic.py): the shipped suite at period_s = 1 ms, its trials repeated for an hour
 with 2 s between them, and every stream a real suite records at its real rate -- control cycle and
 timing 1 kHz; pose commands 250 Hz with the iiwa's receive stamps; iiwa states every 37 ms (stock
 profile) sent and received; CAN commands 100 Hz with the PLC's receive stamps; the PLC's status and
@@ -26,10 +26,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from rcbench.harness.analysis import analyze, load_recording
-from rcbench.harness.recorder import Recorder
-from rcbench.harness.suite import load_suite, parse_suite
-from rcbench.harness.synthetic_recording import suite_attachments, write_real_rate_run
+from rcbench.harness.verdict.analysis import analyze, load_recording
+from rcbench.harness.recording.recorder import Recorder
+from rcbench.harness.verdict.suite import load_suite, parse_suite
+from rcbench.harness.recording.synthetic import suite_attachments, write_real_rate_run
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _benchfig import BenchResult, Figure, MachineLoad, emit, log  # noqa: E402
@@ -77,7 +77,7 @@ def mcap_reader_baseline(path: Path, cap_s: float) -> dict:
     """Iterate the analysed topics' messages with the mcap library's reader, for at most ``cap_s``."""
     from mcap.reader import make_reader
 
-    from rcbench.harness.analysis import ANALYSIS_TOPICS
+    from rcbench.harness.verdict.analysis import ANALYSIS_TOPICS
 
     with open(path, "rb") as f:
         reader = make_reader(f)

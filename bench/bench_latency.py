@@ -11,7 +11,7 @@ grid, SCHED_FIFO where permitted, garbage collector off, like the trial runtime 
 pose every 4 ms (250 Hz) through ``IiwaClient`` and a CAN command every 10 ms through ``CraneClient``
 (udp_multicast), polls both clients, and drains the emulators' wire telemetry from Zenoh FIFO channels
 (``try_recv``, no Python callback).  Sends are matched to receives by payload digest
-(``rcbench.harness.analysis.match_latency_ns``, as ``rcbench analyze`` does):
+(``rcbench.harness.verdict.analysis.match_latency_ns``, as ``rcbench analyze`` does):
 
 * harness -> iiwa (UDP commands): ``IiwaClient`` send stamp (just before ``sendto``) -> the iiwa's
   ``wire_rx`` stamp, which is the kernel's SO_TIMESTAMPNS arrival stamp;
@@ -227,10 +227,10 @@ def run_emulator_phase(profile: str, seconds: float, base_port: int, realtime: b
     import zenoh
 
     from rcbench.emulators.launcher import EmulatorSet
-    from rcbench.harness.analysis import match_latency_ns
-    from rcbench.harness.crane_client import CraneClient
-    from rcbench.harness.iiwa_client import IiwaClient
-    from rcbench.harness.scheduler import GcPause, PeriodicScheduler, disable_realtime, enable_realtime
+    from rcbench.harness.verdict.analysis import match_latency_ns
+    from rcbench.harness.live.crane_client import CraneClient
+    from rcbench.harness.live.iiwa_client import IiwaClient
+    from rcbench.harness.live.scheduler import GcPause, PeriodicScheduler, disable_realtime, enable_realtime
     from rcbench.protocols.backplane import BackplaneConfig, open_session, payload_digest
     from rcbench.protocols.timestamps import enable_kernel_timestamps, recvfrom_stamped
 
@@ -505,7 +505,7 @@ def run_pair(transport: str, seconds: float, rate_hz: float, base_port: int) -> 
 def _suite_limit_us(name: str) -> float | None:
     """A latency limit of the shipped suite's shared criteria (ms), as µs: one source for the targets."""
     try:
-        from rcbench.harness.suite import load_suite
+        from rcbench.harness.verdict.suite import load_suite
 
         limit = load_suite().trials[0].criteria[name]
         return None if limit.max is None else limit.max * 1e3

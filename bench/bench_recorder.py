@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rcbench.harness import recording_schema as rs
-from rcbench.harness.recorder import Recorder
+from rcbench.harness.recording import schema as rs
+from rcbench.harness.recording.recorder import Recorder
 from rcbench.protocols.backplane import payload_digest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -4,7 +4,7 @@ force -> crane-command latency over the whole suite (design.md §9).
 Each run is ``python -m rcbench trials --suite S --out DIR --bench bench-suite-N --base-port ...`` on this
 bench's ports, started as a subprocess and timed from launch to exit (what a user waits for: Python
 start-up, emulators, trials, report).  Its figures come from its own recording
-(``rcbench.harness.analysis``):
+(``rcbench.harness.verdict.analysis``):
 
 * trials' own real time = the sum of the trapezoid durations of every trial attempt recorded (a trial
   re-run after a platform stall counts twice); overhead = wall time - that (target <= 10 s), split into
@@ -12,7 +12,7 @@ start-up, emulators, trials, report).  Its figures come from its own recording
   (last trial end -> exit: safe stop, emulators stopped, analysis, report and figures);
 * wake error p50/p99/max over every control cycle of the suite (trials, moves and holds; target p99
   <= 50 µs), compute overruns (target 0), platform stalls (late wake-ups / preemption, not counted as
-  overruns: see harness/runtime.py);
+  overruns: see harness/live/runtime.py);
 * force -> crane latency (``bench/_force_to_crane.py``): from the world's contact-force sample (its own
   stamp) that a state datagram carried to the PLC's kernel receipt of the first CAN command computed
   from it, per state datagram in contact during the trials (target p99 <= 2 ms), with the hops between;
@@ -79,8 +79,8 @@ def child_main(cost_path: str, argv: list[str]) -> int:
     from array import array
     from time import perf_counter_ns
 
-    from rcbench.harness import cli
-    from rcbench.harness.recorder import Recorder
+    from rcbench.harness.commands import cli
+    from rcbench.harness.recording.recorder import Recorder
 
     control_thread = threading.get_ident()
     pending = [0]
@@ -109,7 +109,7 @@ def child_main(cost_path: str, argv: list[str]) -> int:
 
 def suite_text_for(config: RunConfig, source_text: str) -> str:
     """The suite's TOML, with period_s replaced (and the state timeout kept the same in seconds)."""
-    from rcbench.harness.suite import parse_suite
+    from rcbench.harness.verdict.suite import parse_suite
 
     if config.period_s is None:
         return source_text
@@ -127,7 +127,7 @@ def suite_text_for(config: RunConfig, source_text: str) -> str:
 
 
 def run_one(config: RunConfig, index: int, suite_source: str, trials: list[str], work: Path) -> dict:
-    from rcbench.harness.analysis import analyze, load_recording, platform_stalls
+    from rcbench.harness.verdict.analysis import analyze, load_recording, platform_stalls
 
     out = work / config.name
     out.mkdir(parents=True, exist_ok=True)
@@ -292,7 +292,7 @@ def main() -> int:
     ap.add_argument("--keep", type=Path, default=None, help="keep the runs (recordings, reports) in this folder")
     ap.add_argument("--json", action="store_true", help="print the result as one JSON object on stdout")
     args = ap.parse_args()
-    from rcbench.harness.suite import load_suite
+    from rcbench.harness.verdict.suite import load_suite
 
     names = [n.strip() for n in args.runs.split(",") if n.strip()]
     unknown = [n for n in names if n not in RUNS]

@@ -1,3 +1,3 @@
-from rcbench.harness.cli import main
+from rcbench.harness.commands.cli import main
 
 raise SystemExit(main())

@@ -4,9 +4,7 @@ sample as its own payload, as the recorder does."""
 
 from __future__ import annotations
 
-from rcbench.harness import recording_schema as rs
-
-
+from rcbench.harness.recording import schema as rs
 def split_samples(bench: str, key: str, payload: bytes) -> list[bytes]:
     topic = rs.TOPIC_BY_NAME[rs.topic_for_key(bench, key)]
     size = topic.layout.size if topic.layout is not None else 0

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rcbench.harness.analysis import AttemptStatus, RecordingError, analyze, load_recording, match_latency_ns
-from rcbench.harness.analyze_cmd import add_arguments, run
-from rcbench.harness.recorder import Recorder
-from rcbench.harness.suite import load_suite
-from rcbench.harness.synthetic_recording import SyntheticOptions, model_peak, suite_attachments, write_synthetic_run
+from rcbench.harness.verdict.analysis import AttemptStatus, RecordingError, analyze, load_recording, match_latency_ns
+from rcbench.harness.commands.analyze import add_arguments, run
+from rcbench.harness.recording.recorder import Recorder
+from rcbench.harness.verdict.suite import load_suite
+from rcbench.harness.recording.synthetic import SyntheticOptions, model_peak, suite_attachments, write_synthetic_run
 
 
 @pytest.fixture(scope="module")
@@ -164,8 +164,7 @@ def test_latency_matching_leaves_repeats_within_the_window_unmatched():
 
 
 def test_cli_simulate_recording_and_missing_suite_say_what_to_do(tmp_path, suite, capsys):
-    from rcbench.harness import simulate
-
+    from rcbench.harness.commands import simulate
     sim = simulate.write_mcap(simulate.run_all(groups=("paper",)), tmp_path / "simulate.mcap", {})
     shipped = Path(__file__).resolve().parents[1] / "harness" / "suites" / "paper_experiment.toml"
     for extra in ([], ["--suite", str(shipped)]):
@@ -192,7 +191,7 @@ def test_comparison_table_keeps_what_only_run_2_has():
 
     from rich.console import Console
 
-    from rcbench.harness.analyze_cmd import comparison_table
+    from rcbench.harness.commands.analyze import comparison_table
 
     def crit(name, measured):
         return NS(name=name, measured=measured, limit=1.0, comparator="<=", passed=True)
@@ -223,8 +222,8 @@ def test_a_statistic_of_no_samples_is_na_where_the_stream_was_recorded_and_a_fai
     """A trial stopped in its first cycles (5 commands, none matched yet) has no figure for a bench
     condition: n/a, not a failure that would make the attempt INVALID; a stream missing from the file is
     not measured, and fails."""
-    from rcbench.harness.analysis import _criterion, _p99_ms
-    from rcbench.harness.suite import Limit
+    from rcbench.harness.verdict.analysis import _criterion, _p99_ms
+    from rcbench.harness.verdict.suite import Limit
 
     limit = Limit(max=2.0, source="test")
     short = _p99_ms(np.zeros(0), 100, "0 of 5 commands matched", stream_recorded=True)

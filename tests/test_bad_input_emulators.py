@@ -41,8 +41,8 @@ from can.interfaces.udp_multicast.utils import pack_message
 from rcbench.controllers import kinematics as kin
 from rcbench.emulators.launcher import EmulatorSet
 from samples import split_samples, world_command
-from rcbench.harness.crane_client import CraneClient
-from rcbench.harness.iiwa_client import IiwaClient
+from rcbench.harness.live.crane_client import CraneClient
+from rcbench.harness.live.iiwa_client import IiwaClient
 from rcbench.protocols import crane as crane_proto
 from rcbench.protocols import iiwa as iiwa_proto
 from rcbench.protocols.backplane import EE_POSITION, TROLLEY_POSITION, WIRE_EVENT, BackplaneConfig, open_session

@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from rcbench.harness import recording_schema as rs
+from rcbench.harness.recording import schema as rs
 from rcbench.protocols.iiwa import IIWA_TRUTH
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))

@@ -52,7 +52,7 @@ def test_run_all_table_marks_verdicts_escapes_pipes_and_lists_skipped():
 
 
 def test_suite_copy_at_1ms_keeps_the_state_timeout_in_seconds():
-    from rcbench.harness.suite import load_suite, parse_suite
+    from rcbench.harness.verdict.suite import load_suite, parse_suite
 
     shipped = load_suite()
     text = bench_suite.suite_text_for(bench_suite.RUNS["stock-1ms"], shipped.source_text)

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from rcbench.controllers import kinematics as kin
-from rcbench.harness.iiwa_client import HeldPoseMismatch, IiwaClient
-from rcbench.harness.runtime import ControlRuntime
-from rcbench.harness.suite import load_suite
+from rcbench.harness.live.iiwa_client import HeldPoseMismatch, IiwaClient
+from rcbench.harness.live.runtime import ControlRuntime
+from rcbench.harness.verdict.suite import load_suite
 from rcbench.protocols.crane import INTERFACE_VERSION, CraneState
 from rcbench.protocols.iiwa import HOME_POSE
 

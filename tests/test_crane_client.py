@@ -1,4 +1,4 @@
-"""CraneClient (harness/crane_client.py): bytes on the wire checked by hand on python-can's virtual bus,
+"""CraneClient (harness/live/crane_client.py): bytes on the wire checked by hand on python-can's virtual bus,
 then against the emulator process over udp_multicast (latency and status period measured)."""
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import can
 import pytest
 
 from crane_reference import sealed
-from rcbench.harness.crane_client import AxisMapping, CraneClient, SentFrame, interface_problems
+from rcbench.harness.live.crane_client import AxisMapping, CraneClient, SentFrame, interface_problems
 from rcbench.protocols import crane as proto
 from rcbench.protocols.backplane import WIRE_EVENT, BackplaneConfig, open_session, payload_digest
 from rcbench.protocols.crane import CraneState, FaultBits, LimitBits, RatedSpeeds, WireVerdict

@@ -11,10 +11,10 @@ import pytest
 from test_crane_emulator import Bench
 
 from rcbench.emulators.faults import FaultSettings
-from rcbench.harness.crane_client import CraneClient
-from rcbench.harness.runtime import ControlRuntime, CranePlcRefused
-from rcbench.harness.suite import load_suite
-from rcbench.harness.supervisor import CycleInputs, StopCode, Supervisor
+from rcbench.harness.live.crane_client import CraneClient
+from rcbench.harness.live.runtime import ControlRuntime, CranePlcRefused
+from rcbench.harness.verdict.suite import load_suite
+from rcbench.harness.live.supervisor import CycleInputs, StopCode, Supervisor
 from rcbench.protocols import crane as proto
 from rcbench.protocols.crane import CraneState, FaultBits
 

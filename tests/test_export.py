@@ -13,10 +13,10 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from rcbench.harness import recording_schema as rs
-from rcbench.harness.analysis import RecordingError
-from rcbench.harness.export_cmd import add_arguments, read_tables, run, table_file_stem
-from rcbench.harness.recorder import Recorder
+from rcbench.harness.recording import schema as rs
+from rcbench.harness.verdict.analysis import RecordingError
+from rcbench.harness.commands.export import add_arguments, read_tables, run, table_file_stem
+from rcbench.harness.recording.recorder import Recorder
 from rcbench.protocols import crane
 from rcbench.protocols.backplane import SampleLayout
 
@@ -198,7 +198,7 @@ def test_not_mcap_empty_folder_and_truncated_files(recording, tmp_path, capsys):
     with pytest.raises(FileNotFoundError, match="recording not found"):
         _export(tmp_path / "nope.mcap", "--csv", tmp_path / "x")
     # through the CLI: one line, exit 2
-    from rcbench.harness.cli import main
+    from rcbench.harness.commands.cli import main
 
     capsys.readouterr()
     assert main(["export", str(not_mcap), "--csv", str(tmp_path / "x")]) == 2
@@ -225,8 +225,7 @@ def test_not_mcap_empty_folder_and_truncated_files(recording, tmp_path, capsys):
 
 
 def test_simulate_recording_exports_as_tables(tmp_path):
-    from rcbench.harness import simulate
-
+    from rcbench.harness.commands import simulate
     runs = simulate.run_all(groups=("paper",))
     src = simulate.write_mcap(runs, tmp_path / "simulate.mcap", {})
     assert _export(src, "--csv", tmp_path / "csv") == 0

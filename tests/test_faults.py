@@ -94,10 +94,10 @@ from mcap.reader import make_reader
 from rcbench.controllers.simulation import simulate_scheme
 from attempts import assert_invalid_only_by_the_witness, deciding_attempt, witness_interference
 
-from rcbench.harness.analysis import Recording, load_recording, match_latency_ns
-from rcbench.harness.recording_schema import OVERRUN_LATE_WAKE
-from rcbench.harness.suite import load_suite
-from rcbench.harness.supervisor import StopCode
+from rcbench.harness.verdict.analysis import Recording, load_recording, match_latency_ns
+from rcbench.harness.recording.schema import OVERRUN_LATE_WAKE
+from rcbench.harness.verdict.suite import load_suite
+from rcbench.harness.live.supervisor import StopCode
 from rcbench.protocols import crane as crane_proto
 
 SHORT_SUITE = Path(__file__).parent / "data" / "short_suite.toml"
@@ -275,7 +275,7 @@ def run_checked(tmp_path: Path, slot: Slot, check: Callable[[Run], None], *extra
 
 def _wait_for_trial_start(path: Path, proc: subprocess.Popen, timeout_s: float) -> bool:
     """True once the recording holds a trial start record; False if the run ended without one."""
-    analysis_log = logging.getLogger("rcbench.harness.analysis")
+    analysis_log = logging.getLogger("rcbench.harness.verdict.analysis")
     level = analysis_log.level
     analysis_log.setLevel(logging.ERROR)        # every poll would warn that the file is not finished yet
     try:
@@ -1045,7 +1045,7 @@ def test_recorder_writer_killed_the_trial_goes_on_and_the_file_is_readable_to_it
         run.marks.update(lost_before_kill_s=round(kept_s, 3), cycles_kept=len(cyc))
 
     run = run_checked(tmp_path, Slot(14, "writer"), check, *ONE_ATTEMPT,
-                      during=kill_child("rcbench.harness.recorder", "--writer", settle_s=2.0))
+                      during=kill_child("rcbench.harness.recording.recorder", "--writer", settle_s=2.0))
     print(f"recorder writer killed: {run.marks}")
 
 

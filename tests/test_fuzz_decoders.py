@@ -32,9 +32,9 @@ from hypothesis import strategies as st
 from rcbench.emulators.base import decode_json_object
 from rcbench.emulators.faults import FaultSettings
 from rcbench.emulators.plant import PlantEmulator
-from rcbench.harness import recording_schema
-from rcbench.harness.simulate import SIM_SAMPLE
-from rcbench.harness.suite import Suite, SuiteError, load_bench, parse_suite
+from rcbench.harness.recording import schema
+from rcbench.harness.commands.simulate import SIM_SAMPLE
+from rcbench.harness.verdict.suite import Suite, SuiteError, load_bench, parse_suite
 from rcbench.protocols import backplane, crane, iiwa
 from rcbench.protocols.backplane import BackplaneConfig, SampleLayout
 from rcbench.protocols.crane import CraneFrameError, CraneState, FaultBits, LimitBits
@@ -135,8 +135,8 @@ def test_crane_decoders_on_arbitrary_frames(data, can_id):
 #: every fixed layout that crosses a process boundary: the backplane's physics samples, the
 #: emulators' truth and wire telemetry, the harness recording's own layouts, the simulation sample
 LAYOUTS = [backplane.EE_POSITION, backplane.TROLLEY_POSITION, backplane.CONTACT_FORCE, backplane.PLANT_TRUTH,
-           backplane.WIRE_EVENT, iiwa.IIWA_TRUTH, crane.CRANE_TRUTH, recording_schema.CONTROL_CYCLE,
-           recording_schema.CONTROL_TIMING, recording_schema.WIRE_PREFIX, SIM_SAMPLE]
+           backplane.WIRE_EVENT, iiwa.IIWA_TRUTH, crane.CRANE_TRUTH, schema.CONTROL_CYCLE,
+           schema.CONTROL_TIMING, schema.WIRE_PREFIX, SIM_SAMPLE]
 
 
 @pytest.mark.parametrize("layout", LAYOUTS, ids=lambda layout: layout.name)

@@ -17,8 +17,8 @@ import pytest
 from rich.console import Console
 
 from rcbench.controllers import kinematics as kin
-from rcbench.harness import hardware
-from rcbench.harness.suite import SuiteError, load_bench
+from rcbench.harness.live import hardware
+from rcbench.harness.verdict.suite import SuiteError, load_bench
 from rcbench.protocols import crane as proto
 from rcbench.protocols.crane import CraneState, CraneStatus, FaultBits, LimitBits
 from rcbench.protocols.iiwa import HOME_POSE

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rcbench.controllers import kinematics as kin
-from rcbench.harness.iiwa_client import IiwaClient, IiwaClientError
+from rcbench.harness.live.iiwa_client import IiwaClient, IiwaClientError
 from rcbench.protocols.iiwa import HOME_POSE, CartesianPose
 
 HOME_Q = kin.inverse((np.array(HOME_POSE.position_m), kin.euler_zyx_to_matrix(*HOME_POSE.abc_rad)))
@@ -139,7 +139,7 @@ def test_explicit_start_pose_and_bad_arguments():
 
 # --- the connect-time check: the held pose, before the first datagram -------------------------------
 
-from rcbench.harness.iiwa_client import HeldPoseMismatch, diagnose_held_pose  # noqa: E402
+from rcbench.harness.live.iiwa_client import HeldPoseMismatch, diagnose_held_pose  # noqa: E402
 
 HOME_P = np.array(HOME_POSE.position_m)
 HOME_R = kin.euler_zyx_to_matrix(*HOME_POSE.abc_rad)

@@ -13,8 +13,10 @@ from types import SimpleNamespace
 
 import pytest
 
-from rcbench.harness import analyze_cmd, cli
-from rcbench.harness.recorder import git_state
+from rcbench.harness.commands import analyze
+
+from rcbench.harness.commands import cli
+from rcbench.harness.recording.recorder import git_state
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -87,7 +89,7 @@ def test_comparison_table_is_printed_whole_without_a_terminal(monkeypatch, capsy
     b = _result("A", [(name, 13.0), ("loop wake error p99", 48.25)])
     pa = Path("runs/2026-12-17T07-00-00-a-rather-long-folder-name/trials.mcap")
     pb = Path("runs/2026-12-17T08-00-00-another-long-folder-name/trials.mcap")
-    analyze_cmd._print_comparison(a, b, pa, pb)     # capsys: stdout is not a terminal, as in CI
+    analyze._print_comparison(a, b, pa, pb)     # capsys: stdout is not a terminal, as in CI
     out = capsys.readouterr().out
     assert "…" not in out
     for text in (name, str(pa), str(pb), "12.35 PASS", "13 PASS", "61.5 FAIL", "48.25 PASS", "-13.2"):
@@ -100,7 +102,7 @@ def test_console_for_a_file_is_as_wide_as_the_table():
     table = Table()
     table.add_column("c", no_wrap=True)
     table.add_row("x" * 300)
-    console = analyze_cmd.console_for(table)
+    console = analyze.console_for(table)
     console.file = io.StringIO()
     console.print(table)
     assert "x" * 300 in console.file.getvalue()
@@ -126,15 +128,15 @@ def test_top_level_help_says_what_rcbench_is_and_where_to_start(capsys):
 def test_two_runs_compared_into_one_folder_do_not_overwrite_each_other(tmp_path):
     a, b = tmp_path / "2026-a" / "trials.mcap", tmp_path / "2026-b" / "trials.mcap"
     out = tmp_path / "cmp"
-    assert {analyze_cmd.report_dir(a, out, 1), analyze_cmd.report_dir(b, out, 2)} == {out / "run1", out / "run2"}
-    assert analyze_cmd.report_dir(a, None, 1) == a.parent / "trials_report"
-    assert analyze_cmd.report_dir(a, out, None) == out
+    assert {analyze.report_dir(a, out, 1), analyze.report_dir(b, out, 2)} == {out / "run1", out / "run2"}
+    assert analyze.report_dir(a, None, 1) == a.parent / "trials_report"
+    assert analyze.report_dir(a, out, None) == out
 
 
 @pytest.mark.parametrize("code, word", [(0, "PASS"), (1, "FAIL"), (3, "INVALID")])
 def test_analyze_summary_says_invalid_when_no_attempt_was_valid(code, word):
     """exit 3 (no valid attempt) must not read "FAIL": the controllers were not judged."""
-    text = analyze_cmd.suite_verdict_text(SimpleNamespace(exit_code=lambda: code))
+    text = analyze.suite_verdict_text(SimpleNamespace(exit_code=lambda: code))
     assert word in text and (code != 3 or "FAIL" not in text)
 
 

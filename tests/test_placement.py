@@ -9,7 +9,7 @@ import threading
 
 import pytest
 
-from rcbench.harness.placement import CpuPlacement, threads_of
+from rcbench.harness.live.placement import CpuPlacement, threads_of
 
 CPUS = sorted(os.sched_getaffinity(0))
 pytestmark = pytest.mark.skipif(len(CPUS) < 2, reason="CPU placement needs >= 2 CPUs")

@@ -13,8 +13,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
-from rcbench.harness import recording_schema as rs
-from rcbench.harness.recorder import Recorder, default_metadata
+from rcbench.harness.recording import schema as rs
+from rcbench.harness.recording.recorder import Recorder, default_metadata
 from rcbench.protocols.backplane import BackplaneConfig, WIRE_EVENT, open_session, payload_digest
 from foxglove_ws import WsClient
 
@@ -138,7 +138,7 @@ def test_sigkill_of_harness_leaves_a_complete_file(tmp_path):
     path = tmp_path / "harness_killed.mcap"
     script = textwrap.dedent(f"""
         import time, sys
-        from rcbench.harness.recorder import Recorder
+        from rcbench.harness.recording.recorder import Recorder
         rec = Recorder({str(path)!r}, None, {{}}, {{}})
         rec.start()
         print(rec.writer_pid, flush=True)
@@ -252,7 +252,7 @@ def test_zenoh_telemetry_recorded_with_receive_time(tmp_path):
 
 
 def test_wall_clock_offset_and_drift_report():
-    from rcbench.harness.recorder import WallClock
+    from rcbench.harness.recording.recorder import WallClock
 
     clock = WallClock(warn_ns=1_000_000)
     assert abs(clock.offset_ns - (time.time_ns() - time.monotonic_ns())) < 50_000_000

@@ -8,8 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from rcbench.harness import recording_schema as rs
-
+from rcbench.harness.recording import schema as rs
 ROOT = Path(__file__).resolve().parent.parent
 
 

@@ -12,12 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from rcbench.harness.analysis import AttemptStatus, analyze, load_recording
-from rcbench.harness.provenance import git_revision, version_string
-from rcbench.harness.recorder import Recorder, default_metadata
-from rcbench.harness.report import Attempt, attempts, md_escape, write_junit, write_report, header
-from rcbench.harness.suite import load_suite
-from rcbench.harness.synthetic_recording import SyntheticOptions, suite_attachments, write_synthetic_run
+from rcbench.harness.verdict.analysis import AttemptStatus, analyze, load_recording
+from rcbench.harness.recording.provenance import git_revision, version_string
+from rcbench.harness.recording.recorder import Recorder, default_metadata
+from rcbench.harness.verdict.report import Attempt, attempts, md_escape, write_junit, write_report, header
+from rcbench.harness.verdict.suite import load_suite
+from rcbench.harness.recording.synthetic import SyntheticOptions, suite_attachments, write_synthetic_run
 
 XSD = Path(__file__).parent / "data" / "JUnit.xsd"
 STOP = "|F| = 130.2 N > 120 N"

@@ -5,7 +5,7 @@ import re
 import pytest
 
 from rcbench.controllers.simulation import PAPER_EXPERIMENT, simulate_scheme
-from rcbench.harness.suite import CRITERIA, SuiteError, load_bench, load_suite, parse_suite
+from rcbench.harness.verdict.suite import CRITERIA, SuiteError, load_bench, load_suite, parse_suite
 
 SHIPPED = load_suite().source_text
 

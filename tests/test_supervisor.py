@@ -7,8 +7,8 @@ from dataclasses import replace
 
 import pytest
 
-from rcbench.harness.supervisor import CycleInputs, StopCode, Supervisor
-from rcbench.harness.suite import SupervisorLimits
+from rcbench.harness.live.supervisor import CycleInputs, StopCode, Supervisor
+from rcbench.harness.verdict.suite import SupervisorLimits
 
 LIMITS = SupervisorLimits(max_force_N=120.0, max_robot_speed_mps=0.25, max_crane_speed_mps=0.3,
                           x_min_m=0.3, x_max_m=0.9, state_timeout_periods=25, crane_status_timeout_s=0.1,

@@ -1,4 +1,4 @@
-"""harness/synthetic_recording.write_real_rate_run: the 1-hour analyze benchmark's file has every stream a
+"""harness/recording/synthetic.py write_real_rate_run: the 1-hour analyze benchmark's file has every stream a
 real suite records, at the real rates (bench/bench_analyze.py)."""
 
 from __future__ import annotations
@@ -9,11 +9,11 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from rcbench.harness.analysis import analyze, load_recording
-from rcbench.harness.recorder import Recorder
-from rcbench.harness.recording_schema import HARNESS_TOPICS
-from rcbench.harness.suite import parse_suite
-from rcbench.harness.synthetic_recording import StreamRates, suite_attachments, write_real_rate_run
+from rcbench.harness.verdict.analysis import analyze, load_recording
+from rcbench.harness.recording.recorder import Recorder
+from rcbench.harness.recording.schema import HARNESS_TOPICS
+from rcbench.harness.verdict.suite import parse_suite
+from rcbench.harness.recording.synthetic import StreamRates, suite_attachments, write_real_rate_run
 
 SHORT_SUITE = Path(__file__).parent / "data" / "short_suite.toml"
 

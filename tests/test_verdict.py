@@ -18,13 +18,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from rcbench.harness.analysis import (AttemptStatus, CriterionKind, analyze, load_recording, loop_timing)
-from rcbench.harness.recorder import Recorder
-from rcbench.harness.scheduler import CommandCadence, PeriodicScheduler
-from rcbench.harness.suite import CRITERIA, load_suite
-from rcbench.harness.synthetic_recording import ScriptedClock, SyntheticOptions, suite_attachments, write_synthetic_run
-from rcbench.harness.supervisor import StopCode
-from rcbench.harness.witness import WITNESS_TOPIC, _intersect, witness_criteria
+from rcbench.harness.verdict.analysis import (AttemptStatus, CriterionKind, analyze, load_recording, loop_timing)
+from rcbench.harness.recording.recorder import Recorder
+from rcbench.harness.live.scheduler import CommandCadence, PeriodicScheduler
+from rcbench.harness.verdict.suite import CRITERIA, load_suite
+from rcbench.harness.recording.synthetic import ScriptedClock, SyntheticOptions, suite_attachments, write_synthetic_run
+from rcbench.harness.live.supervisor import StopCode
+from rcbench.harness.live.witness import WITNESS_TOPIC, _intersect, witness_criteria
 
 SHORT_SUITE = Path(__file__).parent / "data" / "short_suite.toml"
 SUITE = load_suite(SHORT_SUITE)
@@ -297,7 +297,7 @@ class Holding:
 def test_the_attempt_judge_starts_again_after_it_was_closed(tmp_path):
     """A stop while judging closes the judge; the next attempt's judging starts a new one instead of
     writing into the closed pipe (which ended a whole suite with a BrokenPipeError)."""
-    from rcbench.harness.trials import AttemptJudge
+    from rcbench.harness.commands.trials import AttemptJudge
 
     judge = AttemptJudge()
     try:
@@ -314,8 +314,8 @@ def test_a_judge_that_does_not_answer_in_time_is_abandoned_without_waiting_and_r
     judging starts a new one, at the judge's nice level (never SCHED_IDLE)."""
     import os
 
-    from rcbench.harness.analysis import JUDGE_NICE
-    from rcbench.harness.trials import AttemptJudge
+    from rcbench.harness.verdict.analysis import JUDGE_NICE
+    from rcbench.harness.commands.trials import AttemptJudge
 
     class TimedOut:                      # the hold ran out at once: no answer yet
         def hold(self, duration_s, name, until):
@@ -341,7 +341,7 @@ def test_a_judge_that_does_not_answer_in_time_is_abandoned_without_waiting_and_r
 def test_an_attempt_stopped_while_being_judged_is_judged_again_and_keeps_its_re_run(tmp_path):
     """A supervisor stop in the hold while the judge reads the recording left the attempt "unknown", and an
     invalid attempt then got no re-run (exit 3 where a valid attempt was still possible)."""
-    from rcbench.harness.trials import run_attempts
+    from rcbench.harness.commands.trials import run_attempts
 
     done = SimpleNamespace(completed=True, reason="")
 
@@ -382,7 +382,7 @@ def test_an_attempt_stopped_while_being_judged_is_judged_again_and_keeps_its_re_
 def test_the_recorders_run_queue_wait_is_named_but_not_judged():
     """The recorder only observes (every message carries its source's stamp): its waiting is reported beside
     the witness's figure, which is the worst process in the loop (recordings without per-thread figures)."""
-    from rcbench.harness.witness import witness_criteria
+    from rcbench.harness.live.witness import witness_criteria
 
     records, wait = [], {"harness": 0, "iiwa": 0, "recorder": 0}
     for k in range(101):                                 # 1 s at 100 Hz
@@ -398,7 +398,7 @@ def test_the_recorders_run_queue_wait_is_named_but_not_judged():
 def test_the_witness_judges_the_worst_thread_not_the_sum_of_parallel_threads():
     """Two iiwa threads waiting 8 ms each in the same 100 ms: no work waited more than 8 ms (PASS at the
     10 ms limit), though the process's sum is 16 ms; a thread that starts mid-attempt counts from its start."""
-    from rcbench.harness.witness import witness_criteria
+    from rcbench.harness.live.witness import witness_criteria
 
     records, main, io, late = [], 0, 0, None
     for k in range(101):
@@ -421,7 +421,7 @@ def test_the_witness_samples_the_control_thread_apart_from_its_process():
     import os
     import threading
 
-    from rcbench.harness.witness import _parse_who, _RunQueue
+    from rcbench.harness.live.witness import _parse_who, _RunQueue
 
     assert _parse_who(12) == (12, None, None) and _parse_who("12/13") == (12, 13, None)
     assert _parse_who("12/-13") == (12, None, 13)

@@ -1,7 +1,7 @@
 """The bench-health witness: evidence, recorded beside the trials, of how much the platform interfered.
 
 An attempt's controllers' criteria mean something only if the bench gave the controllers the machine it
-promises.  The witness is a separate process (``python -m rcbench.harness.witness``, started by
+promises.  The witness is a separate process (``python -m rcbench.harness.live.witness``, started by
 :class:`Witness`) that samples at ``SAMPLE_HZ`` (>= 100 Hz):
 
 * per-CPU **steal** time, from ``/proc/stat`` (the host running something else on our vCPU; the kernel
@@ -11,7 +11,7 @@ promises.  The witness is a separate process (``python -m rcbench.harness.witnes
   (``runq_thread_ns``) and summed per process (``runq_ns``), for the control thread, the harness's
   other threads, the emulators and the recorder's writer (the observers' -- :data:`OBSERVERS` -- are
   recorded and named, not judged);
-* one **canary** process per CPU (``harness/canary.py``), pinned to it at SCHED_FIFO 99 (top priority:
+* one **canary** process per CPU (``harness/live/canary.py``), pinned to it at SCHED_FIFO 99 (top priority:
   nothing in user space can delay it), sleeping 1 ms at a time on an absolute grid and reporting every
   wake-up later than 0.2 ms: its lateness is the platform's (kernel, idle-exit latency, host).  Without
   the permission for SCHED_FIFO (not root) the canaries run as ordinary processes and their figure is
@@ -40,7 +40,7 @@ import sys
 import time
 import numpy as np
 
-from rcbench.harness.canary import CANARY_PRIORITY
+from rcbench.harness.live.canary import CANARY_PRIORITY
 
 WITNESS_TOPIC = "/bench/witness"
 SAMPLE_HZ = 100                      # >= 100 Hz (issue 8)
@@ -253,7 +253,7 @@ class _Canaries:
         self._buf: dict[int, bytes] = {}
         for cpu in self.cpus:
             r, w = os.pipe()
-            self.procs.append(subprocess.Popen([sys.executable, "-m", "rcbench.harness.canary", str(cpu), str(w)],
+            self.procs.append(subprocess.Popen([sys.executable, "-m", "rcbench.harness.live.canary", str(cpu), str(w)],
                                                pass_fds=(w,), stdin=subprocess.DEVNULL))
             os.close(w)
             os.set_blocking(r, False)
@@ -310,8 +310,8 @@ def _parse_who(who: "int | str") -> tuple[int, int | None, int | None]:
 
 
 def _sampler_main(fd: int, pids: dict[str, "int | str"], sample_hz: float, canaries_on: bool) -> int:
-    from rcbench.harness.recorder import _HEADER, PIPE_BUF
-    from rcbench.harness.recording_schema import TOPIC_ID
+    from rcbench.harness.recording.recorder import _HEADER, PIPE_BUF
+    from rcbench.harness.recording.schema import TOPIC_ID
 
     _die_with_parent(signal.SIGTERM)
     stop = {"now": False}
@@ -389,7 +389,7 @@ class Witness:
         """Start the witness; returns what it obtained (for the record)."""
         fd = self.recorder.shared_pipe_fd()
         try:
-            args = [sys.executable, "-m", "rcbench.harness.witness", "--fd", str(fd), "--sample-hz", str(self.sample_hz)]
+            args = [sys.executable, "-m", "rcbench.harness.live.witness", "--fd", str(fd), "--sample-hz", str(self.sample_hz)]
             args += [a for name, pid in self.pids.items() for a in ("--pid", f"{name}={pid}")]
             if not self.canaries:
                 args.append("--no-canaries")
@@ -425,7 +425,7 @@ class Witness:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m rcbench.harness.witness", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m rcbench.harness.live.witness", description=__doc__.splitlines()[0])
     p.add_argument("--fd", type=int, help="the recorder pipe's write end (Recorder.shared_pipe_fd)")
     p.add_argument("--pid", action="append", default=[], metavar="NAME=PID[/[-]TID]",
                    help="a bench process (repeatable): every thread, only thread TID, or every thread but -TID")

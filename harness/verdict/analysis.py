@@ -29,11 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from rcbench.harness import recording_schema as rs
-from rcbench.harness.witness import WITNESS_TOPIC, witness_criteria
-from rcbench.harness.suite import CRITERIA, CriterionKind, Limit, Suite, SuiteError, TrialSpec, parse_suite
+from rcbench.harness.recording import schema as rs
+from rcbench.harness.live.witness import WITNESS_TOPIC, witness_criteria
+from rcbench.harness.verdict.suite import CRITERIA, CriterionKind, Limit, Suite, SuiteError, TrialSpec, parse_suite
 
-log = logging.getLogger("rcbench.harness.analysis")
+log = logging.getLogger("rcbench.harness.verdict.analysis")
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x03, 0x04, 0x05, 0x06, 0x07
@@ -887,7 +887,7 @@ PHASE_STOP_WITNESS_S = 1.0
 def _stops_outside_trials(rec: Recording, spec: TrialSpec | None, suite: Suite) -> list[PhaseStop]:
     """Every supervisor stop outside every trial segment, as the harness's event names it, judged by the
     witness's criteria (``spec``'s limits) over the second before it."""
-    from rcbench.harness.supervisor import StopCode
+    from rcbench.harness.live.supervisor import StopCode
 
     cyc = rec.array("/control/cycle")
     stopped = cyc[cyc["supervisor"] != 0]
@@ -965,12 +965,12 @@ def _serve() -> int:
 
 
 def _main(argv: list[str]) -> int:
-    """``python -m rcbench.harness.analysis --attempt FILE TRIAL N`` (one attempt's status as JSON) or
+    """``python -m rcbench.harness.verdict.analysis --attempt FILE TRIAL N`` (one attempt's status as JSON) or
     ``--serve`` (see :func:`_serve`)."""
     if argv == ["--serve"]:
         return _serve()
     if len(argv) != 4 or argv[0] != "--attempt":
-        print("usage: python -m rcbench.harness.analysis --attempt FILE.mcap TRIAL N | --serve", file=sys.stderr)
+        print("usage: python -m rcbench.harness.verdict.analysis --attempt FILE.mcap TRIAL N | --serve", file=sys.stderr)
         return EXIT_USAGE
     print(_attempt_json(argv[1], argv[2], int(argv[3])))
     return 0

@@ -6,7 +6,7 @@ emulators, and write ``runs/<timestamp>/`` with ``trials.mcap``, ``report.md`` (
 ``junit.xml``.  The verdicts are computed from the recording itself (the same code as ``rcbench
 analyze``), so the two always agree.
 
-A bench-health witness (``harness/witness.py``) records the platform's interference beside the trials.
+A bench-health witness (``harness/live/witness.py``) records the platform's interference beside the trials.
 An attempt whose bench conditions fail is INVALID and the trial is run again, up to ``--attempts`` (3)
 attempts in all; the decision comes from the recording too (``analysis.attempt_result``, run in a
 low-priority process while the robot holds).  Every attempt stays in the recording and the report.
@@ -16,7 +16,7 @@ Exit 0: every trial PASS; 1: a trial FAIL (or the run was interrupted); 3: a tri
 Real hardware: ``--robot-ip/--pc-ip/--crane-channel`` (or ``--bench-file``) select the same code path
 with no emulator; it refuses to run without ``--confirm-hardware`` and without the bench file's robot
 model, flange, rated speeds and axis mapping, and prints what it will command.  ``--dry-run`` checks
-the hardware sending nothing (``rcbench.harness.hardware``).
+the hardware sending nothing (``rcbench.harness.live.hardware``).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from rcbench.protocols.backplane import DEFAULT_BASE_PORT, DEFAULT_BENCH, Backpl
 from rcbench.protocols.iiwa import COMMAND_PORT, STATE_PORT
 
 if TYPE_CHECKING:
-    from rcbench.harness.hardware import HardwareSetup
+    from rcbench.harness.live.hardware import HardwareSetup
 
 EMULATORS = ("plant", "iiwa", "crane")
 CONTROL_RT_PRIORITY = 50     # the control loop ...
@@ -121,7 +121,7 @@ class Target:
 
 
 def _target(args) -> Target:
-    from rcbench.harness.hardware import resolve
+    from rcbench.harness.live.hardware import resolve
     from rcbench.protocols.canbus import DEFAULT_CHANNEL_SPEC
 
     hardware = any([args.robot_ip, args.pc_ip, args.crane_channel, args.bench_file])
@@ -134,7 +134,7 @@ def _target(args) -> Target:
     bench = None
     robot_ip, robot_port, pc_ip, pc_port, channel = args.robot_ip, args.command_port, args.pc_ip, args.state_port, args.crane_channel
     if args.bench_file:
-        from rcbench.harness.suite import load_bench
+        from rcbench.harness.verdict.suite import load_bench
 
         bench = load_bench(args.bench_file)
         robot_ip, robot_port = robot_ip or bench.robot_ip, bench.robot_port
@@ -230,7 +230,7 @@ class RichProgress:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from rcbench.harness.suite import load_suite
+    from rcbench.harness.verdict.suite import load_suite
 
     console = Console(stderr=True)
     # Every argument is checked before anything is started or written.
@@ -248,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
     if args.dry_run and target.emulated:
         raise ValueError("--dry-run checks real hardware: give --robot-ip/--pc-ip/--crane-channel or --bench-file")
     if args.dry_run:
-        from rcbench.harness.hardware import dry_run
+        from rcbench.harness.live.hardware import dry_run
 
         passed = dry_run(console, (target.robot_ip, target.robot_port), (target.pc_ip, target.pc_port),
                          target.crane_channel, target.setup)
@@ -277,13 +277,13 @@ def run(args: argparse.Namespace) -> int:
 
 def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
     from rcbench.emulators.launcher import EmulatorSet
-    from rcbench.harness.crane_client import CraneClient
-    from rcbench.harness.iiwa_client import IiwaClient
-    from rcbench.harness.recorder import Recorder, default_attachments, default_metadata
-    from rcbench.harness.runtime import ControlRuntime
-    from rcbench.harness.placement import CpuPlacement, PmQos
-    from rcbench.harness.scheduler import GcPause, disable_realtime, enable_realtime
-    from rcbench.harness.witness import Witness
+    from rcbench.harness.live.crane_client import CraneClient
+    from rcbench.harness.live.iiwa_client import IiwaClient
+    from rcbench.harness.recording.recorder import Recorder, default_attachments, default_metadata
+    from rcbench.harness.live.runtime import ControlRuntime
+    from rcbench.harness.live.placement import CpuPlacement, PmQos
+    from rcbench.harness.live.scheduler import GcPause, disable_realtime, enable_realtime
+    from rcbench.harness.live.witness import Witness
 
     t_start = time.monotonic()
     backplane = BackplaneConfig(args.bench, args.base_port) if target.emulated else None
@@ -487,7 +487,7 @@ def reach_start(runtime, tries: int, dead, console):
 
 
 class AttemptJudge:
-    """A low-priority process (``python -m rcbench.harness.analysis --serve``, started before the suite)
+    """A low-priority process (``python -m rcbench.harness.verdict.analysis --serve``, started before the suite)
     that judges an attempt from the recording while the robot holds and the crane is fed: the same
     analysis as the final verdict, nothing forked from the real-time process mid-run."""
 
@@ -500,7 +500,7 @@ class AttemptJudge:
 
         self._abandoned = [p for p in self._abandoned if p.poll() is None]      # (poll reaps the dead)
 
-        self.proc = subprocess.Popen([sys.executable, "-m", "rcbench.harness.analysis", "--serve"],
+        self.proc = subprocess.Popen([sys.executable, "-m", "rcbench.harness.verdict.analysis", "--serve"],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
 
     def judge(self, runtime, mcap: Path, trial: str, attempt: int) -> tuple[str, str]:
@@ -548,9 +548,9 @@ class AttemptJudge:
 
 def report(out: Path, console, wall_s: float, trial_time_s: float, realtime: dict, interrupted: bool,
            figures_on: bool = True) -> int:
-    from rcbench.harness.analysis import analyze, load_recording
-    from rcbench.harness.analyze_cmd import print_tables
-    from rcbench.harness.report import write_report
+    from rcbench.harness.verdict.analysis import analyze, load_recording
+    from rcbench.harness.commands.analyze import print_tables
+    from rcbench.harness.verdict.report import write_report
 
     recording = load_recording(out / "trials.mcap")
     result = analyze(recording)

@@ -1,6 +1,6 @@
-"""A SCHED_FIFO 99 canary pinned to one CPU, for the bench witness (``harness/witness.py``).
+"""A SCHED_FIFO 99 canary pinned to one CPU, for the bench witness (``harness/live/witness.py``).
 
-``python -m rcbench.harness.canary CPU FD``: pinned to ``CPU`` at SCHED_FIFO 99 if permitted, it sleeps
+``python -m rcbench.harness.live.canary CPU FD``: pinned to ``CPU`` at SCHED_FIFO 99 if permitted, it sleeps
 1 ms at a time on an absolute grid and writes ``RECORD`` (deadline_ns, wake_ns) to ``FD`` for every
 wake-up later than ``LATE_REPORT_NS``.  Nothing in user space can delay a top-priority thread on its own
 CPU, so its lateness is the platform's.  Its first record is (-1, 1 if SCHED_FIFO was obtained else 0).

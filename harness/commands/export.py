@@ -22,7 +22,7 @@ mid-write exports what it holds, with a warning; a file that is not MCAP is one 
 
 A recording into pandas, in Python::
 
-    from rcbench.harness.export_cmd import read_tables
+    from rcbench.harness.commands.export import read_tables
     import pandas as pd
     tables = read_tables("trials.mcap")                      # topic -> {column: numpy array or list}
     cycle = pd.DataFrame(tables["/control/cycle"])
@@ -41,8 +41,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from rcbench.harness import recording_schema as rs
-
+from rcbench.harness.recording import schema as rs
 CAN_SUFFIXES = (".log", ".asc", ".blf")
 CAN_TOPICS = ("/wire/can/tx", "/wire/can/rx")
 Table = dict[str, Any]          # column -> numpy array (fixed fields) or list
@@ -111,7 +110,7 @@ def _file_layout(schema_encoding: str, schema_text: str) -> tuple[str, np.dtype 
 
 
 def _check_magic(path: Path) -> None:
-    from rcbench.harness.analysis import MCAP_MAGIC, RecordingError
+    from rcbench.harness.verdict.analysis import MCAP_MAGIC, RecordingError
 
     if not path.is_file():
         raise FileNotFoundError(f"recording {'is not a file' if path.exists() else 'not found'}: {path}")
@@ -275,7 +274,7 @@ def read_tables(path: str | Path, topics: list[str] | None = None) -> dict[str, 
     schema gives (so a recording made by an older rcbench reads as it was written).  Topics that are no
     table (the protobuf scene topics, which Foxglove shows) are left out; a topic whose messages cannot be
     decoded is left out with a logged warning, as is the part of a truncated file after its last complete
-    record.  A file that is not an MCAP recording raises :class:`~rcbench.harness.analysis.RecordingError`
+    record.  A file that is not an MCAP recording raises :class:`~rcbench.harness.verdict.analysis.RecordingError`
     (a ``ValueError``); ``topics`` may be given with or without the leading ``/``."""
     tables, _, warnings, _ = _read(Path(path), topics)
     for w in warnings:

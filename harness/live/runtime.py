@@ -34,10 +34,10 @@ from typing import Callable, Protocol
 from rcbench.controllers.admittance import CraneAdmittance, RobotAdmittance
 from rcbench.controllers.limits import ForceFilter, VelocityLimiter
 from rcbench.controllers.trajectory import Trapezoid
-from rcbench.harness.crane_client import interface_problems
-from rcbench.harness.scheduler import REAL_CLOCK, Clock, CommandCadence, PeriodicScheduler, Wake, cycle_overrun_flags
-from rcbench.harness.suite import Suite, TrialSpec
-from rcbench.harness.supervisor import CycleInputs, Stop, Supervisor
+from rcbench.harness.live.crane_client import interface_problems
+from rcbench.harness.live.scheduler import REAL_CLOCK, Clock, CommandCadence, PeriodicScheduler, Wake, cycle_overrun_flags
+from rcbench.harness.verdict.suite import Suite, TrialSpec
+from rcbench.harness.live.supervisor import CycleInputs, Stop, Supervisor
 from rcbench.protocols.crane import COMMAND_PERIOD_S, STATUS_PERIOD_S, CraneState, FaultBits, crane_state_name
 
 #: the PLC faults that stay latched until a FaultReset edge at standstill

@@ -19,7 +19,7 @@ from rcbench.controllers.simulation import (PAPER_EXPERIMENT, PAPER_EXPERIMENT_P
                                             PAPER_SIMULATION_PROFILE, SimResult, simulate_scheme,
                                             simulate_velocity_control)
 from rcbench.controllers.trajectory import Trapezoid
-from rcbench.harness.figures import paper_layout_figure
+from rcbench.harness.verdict.figures import paper_layout_figure
 from rcbench.protocols.backplane import SampleLayout
 
 #: One MCAP message per simulation step: every signal of SimResult (float64, SI units).

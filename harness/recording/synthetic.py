@@ -2,7 +2,7 @@
 
 The "measurement" is the design model itself (``simulate_scheme`` of the suite), optionally perturbed,
 and the emulators' receive stamps are the harness's send stamps plus a known latency — so every metric
-of :func:`rcbench.harness.analysis.analyze` has a known value.  No emulator is involved.
+of :func:`rcbench.harness.verdict.analysis.analyze` has a known value.  No emulator is involved.
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rcbench.harness import recording_schema as rs
-from rcbench.harness.recorder import Recorder
-from rcbench.harness.scheduler import Clock, CommandCadence, PeriodicScheduler, cycle_overrun_flags
-from rcbench.harness.witness import WITNESS_TOPIC
-from rcbench.harness.suite import Suite
+from rcbench.harness.recording import schema as rs
+from rcbench.harness.recording.recorder import Recorder
+from rcbench.harness.live.scheduler import Clock, CommandCadence, PeriodicScheduler, cycle_overrun_flags
+from rcbench.harness.live.witness import WITNESS_TOPIC
+from rcbench.harness.verdict.suite import Suite
 from rcbench.protocols.backplane import (CONTACT_FORCE, EE_POSITION, PLANT_TRUTH, TROLLEY_POSITION, WIRE_EVENT,
                                         payload_digest)
 from rcbench.protocols.crane import CRANE_TRUTH

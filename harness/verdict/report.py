@@ -26,12 +26,11 @@ from typing import Any
 
 import numpy as np
 
-from rcbench.harness import figures
-from rcbench.harness.analysis import (AttemptStatus, CriterionKind, CriterionResult, Recording, SuiteResult,
+from rcbench.harness.verdict import figures
+from rcbench.harness.verdict.analysis import (AttemptStatus, CriterionKind, CriterionResult, Recording, SuiteResult,
                                      TrialResult, match_latency_ns)
-from rcbench.harness.provenance import UNKNOWN, rcbench_version, sha256_hex
-from rcbench.harness import recording_schema as rs
-
+from rcbench.harness.recording.provenance import UNKNOWN, rcbench_version, sha256_hex
+from rcbench.harness.recording import schema as rs
 BENCH_KIND = CriterionKind.BENCH.value
 CONTROLLER_KIND = CriterionKind.CONTROLLER.value
 EXIT_LABELS = {0: "PASS", 1: "FAIL", 3: "NO VALID ATTEMPT"}

@@ -21,12 +21,12 @@ import math
 import struct
 from typing import Iterator
 
-from rcbench.harness import recording_schema as rs
+from rcbench.harness.recording import schema as rs
 from rcbench.protocols.backplane import PLANT_TRUTH
 from rcbench.protocols.crane import CRANE_TRUTH, crc8
 from rcbench.protocols.iiwa import IIWA_TRUTH
 
-log = logging.getLogger("rcbench.harness.recording_decode")
+log = logging.getLogger("rcbench.harness.recording.decode")
 
 _COMMAND = struct.Struct("<6d")
 _STATE = struct.Struct("<27d")

@@ -382,7 +382,7 @@ def load_suite(path: str | Path | None = None) -> Suite:
 # --- real-hardware bench file ------------------------------------------------------------------------
 
 def load_bench(path: str | Path):
-    """The bench file (``harness/benches/example_real.toml``): :func:`rcbench.harness.hardware.load_bench`."""
-    from rcbench.harness.hardware import load_bench as load_hardware_bench
+    """The bench file (``harness/benches/example_real.toml``): :func:`rcbench.harness.live.hardware.load_bench`."""
+    from rcbench.harness.live.hardware import load_bench as load_hardware_bench
 
     return load_hardware_bench(path)

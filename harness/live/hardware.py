@@ -9,7 +9,7 @@ about a real bench::
     [crane.bus_options]   any further python-can keyword for the interface (optional)
 
 Addresses, ports and the channel are required and checked when the file is read (a malformed value
-is a :class:`~rcbench.harness.suite.SuiteError` naming the key).  The robot model, the flange, the
+is a :class:`~rcbench.harness.verdict.suite.SuiteError` naming the key).  The robot model, the flange, the
 rated speeds and the axis mapping are required *for commanding hardware*: :func:`resolve` lists the
 absent ones (flags may give the robot model and flange) and ``rcbench trials`` refuses to run while
 any is absent; the dry-run reports them in its checklist.  The emulated bench needs none of them:
@@ -31,8 +31,8 @@ from pathlib import Path
 from typing import Any
 
 from rcbench.controllers import kinematics as kin
-from rcbench.harness.crane_client import EMULATOR_AXIS_MAPPING, AxisMapping, interface_problems
-from rcbench.harness.suite import (SuiteError, _int, _loads, _no_unknown, _number, _read_text, _string,
+from rcbench.harness.live.crane_client import EMULATOR_AXIS_MAPPING, AxisMapping, interface_problems
+from rcbench.harness.verdict.suite import (SuiteError, _int, _loads, _no_unknown, _number, _read_text, _string,
                                    _table)
 from rcbench.protocols import crane as crane_proto
 from rcbench.protocols.canbus import check_bus_options, parse_channel_spec
@@ -288,8 +288,8 @@ def dry_run(console, robot: tuple[str, int], pc: tuple[str, int], channel: str, 
     Nothing is sent: not a robot datagram, not a CAN frame.  A wire that cannot be opened (the PC
     address is not on this host, the CAN driver is absent) is a failed check, and the others still run.
     """
-    from rcbench.harness.crane_client import CraneClient
-    from rcbench.harness.iiwa_client import IiwaClient
+    from rcbench.harness.live.crane_client import CraneClient
+    from rcbench.harness.live.iiwa_client import IiwaClient
 
     checks = bench_checks(setup)
     iiwa = crane = None

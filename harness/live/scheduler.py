@@ -18,7 +18,7 @@ import os
 import time
 from dataclasses import dataclass
 
-from rcbench.harness.recording_schema import OVERRUN_COMPUTE, OVERRUN_LATE_WAKE
+from rcbench.harness.recording.schema import OVERRUN_COMPUTE, OVERRUN_LATE_WAKE
 
 DEFAULT_SPIN_S = 0.0003       # spin this long before each deadline (design.md §4: ≈ 300 µs)
 MCL_CURRENT, MCL_FUTURE = 1, 2

@@ -9,8 +9,8 @@ import hashlib
 import subprocess
 from pathlib import Path
 
-#: The repository root of this source tree (harness/ is one of its top-level folders).
-SOURCE_ROOT = Path(__file__).resolve().parent.parent
+#: The repository root of this source tree (this file is harness/recording/provenance.py).
+SOURCE_ROOT = Path(__file__).resolve().parents[2]
 UNKNOWN = "unknown"
 
 

@@ -13,17 +13,17 @@ import logging
 import os
 import sys
 
-from rcbench.harness.provenance import VersionAction
+from rcbench.harness.recording.provenance import VersionAction
 
 #: sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "design": ("rcbench.harness.design_cmd", "admittance design maths: the paper's examples or any parameter set"),
-    "simulate": ("rcbench.harness.simulate", "offline simulation of the paper (section IV-A) and the experiment"),
-    "emulate": ("rcbench.harness.emulate_cmd", "start the iiwa, crane PLC and world emulators (--live: to Foxglove)"),
+    "design": ("rcbench.harness.commands.design", "admittance design maths: the paper's examples or any parameter set"),
+    "simulate": ("rcbench.harness.commands.simulate", "offline simulation of the paper (section IV-A) and the experiment"),
+    "emulate": ("rcbench.harness.commands.emulate", "start the iiwa, crane PLC and world emulators (--live: to Foxglove)"),
     "fault": ("rcbench.emulators.fault_cmd", "set fault injection on a running emulator over Zenoh"),
-    "trials": ("rcbench.harness.trials", "run the acceptance trial suite (emulators or real hardware)"),
-    "analyze": ("rcbench.harness.analyze_cmd", "metrics, figures and verdicts from MCAP recordings"),
-    "export": ("rcbench.harness.export_cmd", "a recording to CSV, Parquet or a CAN log (candump .log, .asc, .blf)"),
+    "trials": ("rcbench.harness.commands.trials", "run the acceptance trial suite (emulators or real hardware)"),
+    "analyze": ("rcbench.harness.commands.analyze", "metrics, figures and verdicts from MCAP recordings"),
+    "export": ("rcbench.harness.commands.export", "a recording to CSV, Parquet or a CAN log (candump .log, .asc, .blf)"),
 }
 
 

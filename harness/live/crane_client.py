@@ -8,7 +8,7 @@ a real PLC, given a channel spec.
   PLC's (DBC 2.0): ``enable`` (dead-man, level), ``run`` (level; its rising edge starts) and
   ``fault_reset`` (edge).  The PLC accepts an Enable, Run or FaultReset edge only with zero speed
   references: start with Enable at zero speed, then Run at zero speed (the harness's start-up
-  handshake, :meth:`rcbench.harness.runtime.ControlRuntime.start_crane`); clear a latched fault with a
+  handshake, :meth:`rcbench.harness.live.runtime.ControlRuntime.start_crane`); clear a latched fault with a
   FaultReset pulse at zero speed.
 * :func:`interface_problems`: what in a status forbids commanding the PLC (Local mode, another
   interface version), for the dry-run and the connect check.

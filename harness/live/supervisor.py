@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from enum import IntEnum
 
-from rcbench.harness.suite import SupervisorLimits
+from rcbench.harness.verdict.suite import SupervisorLimits
 from rcbench.protocols.crane import CraneState, crane_state_name
 
 

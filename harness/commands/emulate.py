@@ -37,13 +37,13 @@ def run(args: argparse.Namespace) -> int:
     if args.live is not None and not 0 <= args.live <= 65535:
         raise ValueError(f"--live: a TCP port 0..65535, got {args.live}")
     path = args.record or Path(tempfile.mkdtemp(prefix="rcbench-emulate-")) / "emulate.mcap"
-    from rcbench.harness.export_cmd import check_output_file
+    from rcbench.harness.commands.export import check_output_file
 
     check_output_file("--record", path)
 
     @contextlib.contextmanager
     def recording(backplane: BackplaneConfig) -> Iterator[None]:
-        from rcbench.harness.recorder import Recorder, default_attachments, default_metadata
+        from rcbench.harness.recording.recorder import Recorder, default_attachments, default_metadata
 
         recorder = Recorder(path, backplane, default_metadata({"bench": {"target": "emulators",
                                                                            "bench": backplane.bench}}),

@@ -15,7 +15,7 @@ Every timestamp *in a payload* is ``time.monotonic_ns()`` of the host (shared by
 the analysis uses these).  A message's MCAP ``log_time`` (and ``publish_time``) is wall-clock UTC
 nanoseconds: its ``t_ns`` (the harness's stamp, or the recorder's receive time for Zenoh telemetry, whose
 payload carries the publisher's own stamp) plus the file's one ``monotonic_to_utc_offset_ns``, recorded
-with its drift checks in the ``clock`` metadata (see :class:`rcbench.harness.recorder.WallClock`).
+with its drift checks in the ``clock`` metadata (see :class:`rcbench.harness.recording.recorder.WallClock`).
 """
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ TRIAL_SCHEMA = {
 }
 WITNESS_SCHEMA = {
     "title": "rcbench.Witness", "type": "object",
-    "description": "Bench-health witness sample (harness/witness.py): cumulative per-CPU steal ticks, per-process "
+    "description": "Bench-health witness sample (harness/live/witness.py): cumulative per-CPU steal ticks, per-process "
                    "and per-thread run-queue wait (ns), and the canaries' late wake-ups [cpu, deadline_ns, wake_ns] since the last sample",
     "properties": {"t_ns": {"type": "integer"}, "tick_ns": {"type": "integer"},
                    "steal_ticks": {"type": "array", "items": {"type": "integer"}},
@@ -192,7 +192,7 @@ def _emulator_topics(emulator: str) -> list[Topic]:
     ]
 
 
-# --- decoded channels (the recorder's writer process decodes the raw records above; see recording_decode) --
+# --- decoded channels (the recorder's writer process decodes the raw records above; see decode.py) --
 
 _JOINTS = tuple(range(1, N_JOINTS + 1))
 _WRENCH = ("Fx_N", "Fy_N", "Fz_N", "Tx_Nm", "Ty_Nm", "Tz_Nm")

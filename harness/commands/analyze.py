@@ -13,7 +13,7 @@ import json
 import sys
 from pathlib import Path
 
-from rcbench.harness.analysis import RecordingError, SuiteResult, analyze, load_recording
+from rcbench.harness.verdict.analysis import RecordingError, SuiteResult, analyze, load_recording
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,8 +35,8 @@ def report_dir(path: Path, out: Path | None, run: int | None) -> Path:
 
 
 def _analyze_one(path: Path, suite_path: Path | None) -> tuple:
-    from rcbench.harness import recording_schema as rs
-    from rcbench.harness.suite import load_suite
+    from rcbench.harness.recording import schema as rs
+    from rcbench.harness.verdict.suite import load_suite
 
     suite = load_suite(suite_path) if suite_path else None     # a bad suite is named first
     rec = load_recording(path)
@@ -56,7 +56,7 @@ def _check_out_dirs(paths: list[Path], out: Path | None, no_report: bool) -> Non
     """Every report folder must be a folder (or not exist yet): checked before any file is analysed."""
     if no_report:
         return
-    from rcbench.harness.export_cmd import check_output_folder
+    from rcbench.harness.commands.export import check_output_folder
 
     flag = "--out" if out is not None else "report folder (another with --out DIR, or --no-report)"
     for k, path in enumerate(paths, start=1):
@@ -170,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
             return 2
         results.append((path, rec, result))
         if not args.no_report:
-            from rcbench.harness.report import write_report
+            from rcbench.harness.verdict.report import write_report
 
             written.append(report_dir(path, args.out, k if len(args.files) == 2 else None))
             write_report(result, rec, written[-1])

@@ -2,7 +2,7 @@
 
 The control process only packs each message into a small binary frame and appends it to a batch; a
 batch (≤ ``PIPE_BUF`` bytes, so every write is atomic) goes down a non-blocking pipe to a **writer
-process** (``python -m rcbench.harness.recorder --writer FD``), which owns the ``mcap`` writer, zstd
+process** (``python -m rcbench.harness.recording.recorder --writer FD``), which owns the ``mcap`` writer, zstd
 compression and the disk — nothing competes for the control process's GIL.  A full pipe never blocks
 the control thread: the batch is dropped and counted (the count is reported by :meth:`Recorder.close`,
 as an event and in the file's ``recorder_stats`` metadata).
@@ -10,11 +10,11 @@ as an event and in the file's ``recorder_stats`` metadata).
 The writer finishes a chunk at least every ``flush_period_s`` (0.5 s), so a killed run leaves a file
 readable up to its last half second: if the *harness* is killed, the writer sees end-of-file on the pipe
 and finishes the file properly (summary included); if the *writer* is killed, the file lacks only its
-summary and last chunk, and :func:`rcbench.harness.analysis.load_recording` reads what is there.
+summary and last chunk, and :func:`rcbench.harness.verdict.analysis.load_recording` reads what is there.
 
 With a ``backplane``, the writer process also subscribes to ``rcbench/<bench>/**`` (Zenoh FIFO channel
 handler drained by a thread of the writer process, role ``"recorder"``) and records the emulators'
-telemetry with its own receive time (see :func:`recording_schema.topic_for_key`).
+telemetry with its own receive time (see :func:`schema.topic_for_key`).
 
 Frame on the pipe: ``<I frame_len><H topic_id><q t_ns>payload`` (``frame_len`` counts what follows it);
 for wire topics the payload is ``<I ident>data`` and the writer adds the digest.
@@ -39,11 +39,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rcbench.harness import recording_schema as rs
-from rcbench.harness.recording_decode import Decoder, log_with_utc
+from rcbench.harness.recording import schema as rs
+from rcbench.harness.recording.decode import Decoder, log_with_utc
 from rcbench.protocols.backplane import BackplaneConfig, payload_digest
 
-log = logging.getLogger("rcbench.harness.recorder")
+log = logging.getLogger("rcbench.harness.recording.recorder")
 
 _HEADER = struct.Struct("<IHq")
 _CYCLE_FRAME = struct.Struct("<IHq" + rs.CONTROL_CYCLE._struct.format[1:])
@@ -79,7 +79,7 @@ class RecorderStats:
 def git_state(repo: Path | None = None) -> dict[str, str]:
     """The revision and dirty flag of the checkout at ``repo`` (default: this source tree); "unknown" for
     each that git cannot tell (no git, an installed package, or ``repo`` inside some other checkout)."""
-    from rcbench.harness.provenance import SOURCE_ROOT, git_revision
+    from rcbench.harness.recording.provenance import SOURCE_ROOT, git_revision
 
     revision, dirty = git_revision(repo or SOURCE_ROOT)
     return {"revision": revision, "dirty": dirty}
@@ -186,7 +186,7 @@ class Recorder:
             "attachments": {k: base64.b64encode(v).decode() for k, v in self.attachments.items()},
         }
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "rcbench.harness.recorder", "--writer", str(read_fd)],
+            [sys.executable, "-m", "rcbench.harness.recording.recorder", "--writer", str(read_fd)],
             pass_fds=(read_fd,), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         os.close(read_fd)
         self._fd = write_fd
@@ -284,7 +284,7 @@ class Recorder:
         self._add(_TIMING_FRAME.pack(_TIMING_SIZE, _TID_TIMING, values[2], *values), values[2])
 
     def log(self, topic: str, t_ns: int, payload: bytes) -> None:
-        """Any topic of :data:`recording_schema.TOPICS`, payload already encoded."""
+        """Any topic of :data:`schema.TOPICS`, payload already encoded."""
         self._add(_HEADER.pack(len(payload) + 10, _TID[topic], t_ns) + payload, t_ns)
 
     def wire(self, topic: str, t_ns: int, ident: int, data: bytes) -> None:
@@ -407,7 +407,7 @@ def _rope_m(attachments_b64: dict[str, str], default: float = 0.5) -> float:
     if raw is None:
         return default
     try:
-        from rcbench.harness.suite import parse_suite
+        from rcbench.harness.verdict.suite import parse_suite
 
         return float(parse_suite(base64.b64decode(raw).decode()).environment.rope_m)
     except Exception:        # a suite the writer cannot read still records
@@ -736,5 +736,5 @@ def _writer_main(read_fd: int) -> int:
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--writer":
         raise SystemExit(_writer_main(int(sys.argv[2])))
-    print("usage: python -m rcbench.harness.recorder --writer FD (spawned by Recorder.start)", file=sys.stderr)
+    print("usage: python -m rcbench.harness.recording.recorder --writer FD (spawned by Recorder.start)", file=sys.stderr)
     raise SystemExit(2)
