@@ -13,7 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from rcbench.controllers.discretization import LinearBlock, check_positive, check_nonnegative, check_finite
+from rcbench.controllers.discretization import LinearBlock
+from rcbench.controllers.validate import check_finite, check_nonnegative, check_positive
 
 
 @dataclass(frozen=True)

@@ -40,36 +40,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from rcbench.controllers.validate import check_finite, check_nonnegative, check_positive
+
 G_MPS2 = 9.81
 CONTACT_MODES = ("push", "grip")
 
 
 # --- validation --------------------------------------------------------------------------------------
-
-def _finite(name: str, value: float) -> float:
-    if type(value) is float and math.isfinite(value):     # the common case, first: the world steps 1000/s
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}")
-    return value
-
-
-def _positive(name: str, value: float) -> float:
-    value = _finite(name, value)
-    if value <= 0.0:
-        raise ValueError(f"{name} must be > 0, got {value}")
-    return value
-
-
-def _nonnegative(name: str, value: float) -> float:
-    value = _finite(name, value)
-    if value < 0.0:
-        raise ValueError(f"{name} must be >= 0, got {value}")
-    return value
-
 
 def _sway_angle_rad(L_m: float, rope_m: float) -> float:
     if abs(L_m) >= rope_m:
@@ -88,14 +65,14 @@ def horizontal_force_eq1(L_m: float, mass_kg: float, rope_m: float, tension_N: f
     eq. 1).  A given ``tension_N`` (e.g. measured by a rope load cell) is used as is: then F_h is the
     horizontal force balancing that tension, which is a static equilibrium only if T = m g / cos θ.
     """
-    L_m = _finite("L_m", L_m)
-    mass_kg = _positive("mass_kg", mass_kg)
-    rope_m = _positive("rope_m", rope_m)
-    g = _positive("g", g)
+    L_m = check_finite("L_m", L_m)
+    mass_kg = check_positive("mass_kg", mass_kg)
+    rope_m = check_positive("rope_m", rope_m)
+    g = check_positive("g", g)
     theta = _sway_angle_rad(L_m, rope_m)
     if tension_N is None:
         return mass_kg * g * math.tan(theta)
-    return _nonnegative("tension_N", tension_N) * math.sin(theta)
+    return check_nonnegative("tension_N", tension_N) * math.sin(theta)
 
 
 def horizontal_force_as_printed(L_m: float, mass_kg: float, rope_m: float, tension_N: float | None = None,
@@ -104,12 +81,12 @@ def horizontal_force_as_printed(L_m: float, mass_kg: float, rope_m: float, tensi
 
     With the static tension it equals m g sin²θ tan θ — third order in θ (the algebra slip).
     """
-    L_m = _finite("L_m", L_m)
-    mass_kg = _positive("mass_kg", mass_kg)
-    rope_m = _positive("rope_m", rope_m)
-    g = _positive("g", g)
+    L_m = check_finite("L_m", L_m)
+    mass_kg = check_positive("mass_kg", mass_kg)
+    rope_m = check_positive("rope_m", rope_m)
+    g = check_positive("g", g)
     theta = _sway_angle_rad(L_m, rope_m)
-    tension = mass_kg * g / math.cos(theta) if tension_N is None else _nonnegative("tension_N", tension_N)
+    tension = mass_kg * g / math.cos(theta) if tension_N is None else check_nonnegative("tension_N", tension_N)
     return math.sin(theta) * (tension - mass_kg * g * math.cos(theta))
 
 
@@ -120,9 +97,9 @@ def estimate_stiffness(mass_kg: float, rope_m: float, linear_fraction: float = 0
     ``linear_fraction`` 0.2 (θ up to 11.5°) is where m g tan θ stays within 2 % of the line m g L / R;
     that is the "linear part" the paper fits.  100 kg / 2 m -> 496.4 N/m, 10 kg / 0.5 m -> 198.6 N/m.
     """
-    mass_kg = _positive("mass_kg", mass_kg)
-    rope_m = _positive("rope_m", rope_m)
-    linear_fraction = _positive("linear_fraction", linear_fraction)
+    mass_kg = check_positive("mass_kg", mass_kg)
+    rope_m = check_positive("rope_m", rope_m)
+    linear_fraction = check_positive("linear_fraction", linear_fraction)
     if linear_fraction >= 1.0:
         raise ValueError(f"linear_fraction must be < 1 (|L| < R), got {linear_fraction}")
     if samples < 3:
@@ -144,7 +121,7 @@ class LinearSpring:
     """The design model F = K_e · (x_r − x_c − offset); ``align`` zeroes the force where it stands."""
 
     def __init__(self, K_e: float) -> None:
-        self.K_e = _positive("K_e (N/m)", K_e)
+        self.K_e = check_positive("K_e (N/m)", K_e)
         self.offset_m = 0.0
         self.force_N = 0.0
 
@@ -152,13 +129,13 @@ class LinearSpring:
         return self.K_e * (ee_x_m - trolley_x_m - self.offset_m)
 
     def align(self, ee_x_m: float, trolley_x_m: float) -> None:
-        self.offset_m = _finite("ee_x_m", ee_x_m) - _finite("trolley_x_m", trolley_x_m)
+        self.offset_m = check_finite("ee_x_m", ee_x_m) - check_finite("trolley_x_m", trolley_x_m)
         self.force_N = 0.0
 
     def step(self, dt_s: float, ee_x_m: float, trolley_x_m: float,
              trolley_accel_mps2: float | None = None) -> float:
-        _positive("dt_s", dt_s)
-        self.force_N = self.force(_finite("ee_x_m", ee_x_m), _finite("trolley_x_m", trolley_x_m))
+        check_positive("dt_s", dt_s)
+        self.force_N = self.force(check_finite("ee_x_m", ee_x_m), check_finite("trolley_x_m", trolley_x_m))
         return self.force_N
 
 
@@ -192,17 +169,17 @@ class PendulumParams:
     accel_filter_s: float = 0.005
 
     def __post_init__(self) -> None:
-        _positive("mass_kg", self.mass_kg)
-        _positive("rope_m", self.rope_m)
+        check_positive("mass_kg", self.mass_kg)
+        check_positive("rope_m", self.rope_m)
         if self.contact not in CONTACT_MODES:
             raise ValueError(f"contact must be one of {CONTACT_MODES}, got {self.contact!r}")
-        _positive("contact_stiffness_N_per_m", self.contact_stiffness_N_per_m)
-        _nonnegative("contact_damping_Ns_per_m", self.contact_damping_Ns_per_m)
-        _positive("g_mps2", self.g_mps2)
-        _positive("max_substep_s", self.max_substep_s)
+        check_positive("contact_stiffness_N_per_m", self.contact_stiffness_N_per_m)
+        check_nonnegative("contact_damping_Ns_per_m", self.contact_damping_Ns_per_m)
+        check_positive("g_mps2", self.g_mps2)
+        check_positive("max_substep_s", self.max_substep_s)
         if self.max_substep_s > 0.01:
             raise ValueError(f"max_substep_s must be <= 0.01 s for a stable contact, got {self.max_substep_s}")
-        _nonnegative("accel_filter_s", self.accel_filter_s)
+        check_nonnegative("accel_filter_s", self.accel_filter_s)
         for name in ("mass_kg", "rope_m", "contact_stiffness_N_per_m", "contact_damping_Ns_per_m",
                      "g_mps2", "max_substep_s", "accel_filter_s"):
             object.__setattr__(self, name, float(getattr(self, name)))
@@ -296,8 +273,8 @@ class DynamicPendulum:
 
         Also forgets the input history, so the next ``step`` sees the trolley at rest.
         """
-        ee_x_m = _finite("ee_x_m", ee_x_m)
-        trolley_x_m = _finite("trolley_x_m", trolley_x_m)
+        ee_x_m = check_finite("ee_x_m", ee_x_m)
+        trolley_x_m = check_finite("trolley_x_m", trolley_x_m)
         self.theta_rad = 0.0
         self.omega_radps = 0.0
         self._ee_x_m = ee_x_m
@@ -310,11 +287,11 @@ class DynamicPendulum:
 
     def set_sway(self, theta_rad: float, omega_radps: float = 0.0) -> None:
         """Put the payload at a given sway (e.g. a free-swing test); the contact offset is kept."""
-        theta_rad = _finite("theta_rad", theta_rad)
+        theta_rad = check_finite("theta_rad", theta_rad)
         if abs(theta_rad) >= math.pi / 2:
             raise ValueError(f"theta_rad must be within ±π/2 (rope above the payload), got {theta_rad}")
         self.theta_rad = theta_rad
-        self.omega_radps = _finite("omega_radps", omega_radps)
+        self.omega_radps = check_finite("omega_radps", omega_radps)
 
     def step(self, dt_s: float, ee_x_m: float, trolley_x_m: float,
              trolley_accel_mps2: float | None = None, ee_v_mps: float | None = None,
@@ -326,20 +303,20 @@ class DynamicPendulum:
         exact for a fixed-step simulation but amplifies sample jitter when ``dt_s`` is short: a 0.05 mm
         re-sync over 0.1 ms would read as 0.5 m/s in the contact damping.
         """
-        dt_s = _positive("dt_s", dt_s)
-        ee_x_m = _finite("ee_x_m", ee_x_m)
-        trolley_x_m = _finite("trolley_x_m", trolley_x_m)
+        dt_s = check_positive("dt_s", dt_s)
+        ee_x_m = check_finite("ee_x_m", ee_x_m)
+        trolley_x_m = check_finite("trolley_x_m", trolley_x_m)
         p = self.params
 
-        ee_v = (ee_x_m - self._ee_x_m) / dt_s if ee_v_mps is None else _finite("ee_v_mps", ee_v_mps)
+        ee_v = (ee_x_m - self._ee_x_m) / dt_s if ee_v_mps is None else check_finite("ee_v_mps", ee_v_mps)
         trolley_v = ((trolley_x_m - self._trolley_x_m) / dt_s if trolley_v_mps is None
-                     else _finite("trolley_v_mps", trolley_v_mps))
+                     else check_finite("trolley_v_mps", trolley_v_mps))
         if trolley_accel_mps2 is None:
             raw = (trolley_v - self._trolley_v_mps) / dt_s
             blend = 1.0 if p.accel_filter_s == 0.0 else dt_s / (p.accel_filter_s + dt_s)
             self._trolley_a_mps2 += blend * (raw - self._trolley_a_mps2)
         else:
-            self._trolley_a_mps2 = _finite("trolley_accel_mps2", trolley_accel_mps2)
+            self._trolley_a_mps2 = check_finite("trolley_accel_mps2", trolley_accel_mps2)
         accel = self._trolley_a_mps2
 
         n = max(1, math.ceil(dt_s / p.max_substep_s - 1e-9))

@@ -16,7 +16,8 @@ import numpy as np
 
 from rcbench.controllers.admittance import AdmittanceParams, CraneAdmittance, RobotAdmittance
 from rcbench.controllers.baseline import VelocityControlBaseline
-from rcbench.controllers.discretization import LinearBlock, check_positive
+from rcbench.controllers.discretization import LinearBlock
+from rcbench.controllers.validate import check_positive
 from rcbench.controllers.trajectory import Trapezoid
 
 

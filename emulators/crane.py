@@ -61,6 +61,7 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
+from rcbench.controllers.validate import check_finite, check_positive
 from rcbench.emulators.base import Emulator
 from rcbench.emulators.faults import FaultSettings, WireFaults, add_fault_arguments, faults_from_args
 from rcbench.protocols import crane as proto
@@ -116,15 +117,15 @@ class AxisConfig:
 
     def validate(self, where: str) -> None:
         for name in ("rated_speed_mps", "accel_mps2", "decel_mps2", "tau_c_s"):
-            _positive(f"{where}.{name}", getattr(self, name))
+            check_positive(f"{where}.{name}", getattr(self, name))
         for name in ("dead_band_pct", "min_speed_pct"):
             value = getattr(self, name)
-            _finite(f"{where}.{name}", value)
+            check_finite(f"{where}.{name}", value)
             if not 0.0 <= value < 100.0:
                 raise ValueError(f"{where}.{name} must be in [0, 100) % of rated speed, got {value!r}")
         for name in ("min_m", "max_m"):
             value = getattr(self, name)
-            _finite(f"{where}.{name}", value)
+            check_finite(f"{where}.{name}", value)
             if abs(value) > proto.POSITION_LIMIT_M:
                 raise ValueError(f"{where}.{name} = {value} m is outside the position signal's range "
                                  f"+-{proto.POSITION_LIMIT_M:.3f} m")
@@ -178,19 +179,19 @@ class CraneConfig:
     def __post_init__(self) -> None:
         parse_channel_spec(self.channel)
         for name in ("command_period_s", "status_period_s", "feedback_period_s"):
-            _positive(f"plc.{name}", getattr(self, name))
+            check_positive(f"plc.{name}", getattr(self, name))
         if not (0.0 <= self.boot_s <= 60.0):
             raise ValueError(f"plc.boot_s must be in 0..60 s, got {self.boot_s!r}")
         if not (0.0 < self.tick_s <= 0.01):
             raise ValueError(f"plc.tick_s must be in (0, 0.01] s, got {self.tick_s!r}")
         if not isinstance(self.remote, bool):
             raise ValueError(f"plc.remote must be true or false, got {self.remote!r}")
-        _positive("plc.position_resolution_mm", self.position_resolution_mm)
+        check_positive("plc.position_resolution_mm", self.position_resolution_mm)
         steps = self.position_resolution_mm / proto.POSITION_SCALE_MM
         if abs(steps - round(steps)) > 1e-6:
             raise ValueError(f"plc.position_resolution_mm must be a multiple of the position signal's "
                              f"{proto.POSITION_SCALE_MM} mm LSB, got {self.position_resolution_mm!r}")
-        _finite("plc.position_noise_mm", self.position_noise_mm)
+        check_finite("plc.position_noise_mm", self.position_noise_mm)
         if self.position_noise_mm < 0:
             raise ValueError(f"plc.position_noise_mm must be >= 0, got {self.position_noise_mm!r}")
         if isinstance(self.watchdog_periods, bool) or not isinstance(self.watchdog_periods, int) \
@@ -203,7 +204,7 @@ class CraneConfig:
         for axis, cfg in self.axes.items():
             cfg.validate(f"axes.{axis}")
             start = self.initial_position(axis)
-            _finite(f"initial_position_m.{AXIS_WORLD[axis]}", start)
+            check_finite(f"initial_position_m.{AXIS_WORLD[axis]}", start)
             if not (cfg.min_m <= start <= cfg.max_m):
                 raise ValueError(f"initial_position_m.{AXIS_WORLD[axis]} = {start} m is outside the {axis} "
                                  f"travel limits [{cfg.min_m}, {cfg.max_m}] m")
@@ -318,17 +319,6 @@ def _typed(key: str, value: Any, expected: type) -> Any:
     if not isinstance(value, expected):
         raise ValueError(f"{key} must be a {expected.__name__}, got {value!r}")
     return value
-
-
-def _finite(key: str, value: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{key} must be a finite number, got {value!r}")
-
-
-def _positive(key: str, value: float) -> None:
-    _finite(key, value)
-    if value <= 0:
-        raise ValueError(f"{key} must be > 0, got {value!r}")
 
 
 # --- drive model -------------------------------------------------------------------------------------

@@ -19,20 +19,13 @@ subset of the fields of :class:`FaultSettings` put on ``rcbench/<bench>/<emulato
 from __future__ import annotations
 
 import heapq
-import math
 import random
 from dataclasses import dataclass, fields, replace
 from typing import Any, Generic, Iterator, TypeVar
 
+from rcbench.controllers.validate import is_finite
+
 T = TypeVar("T")
-
-
-def _finite(value: int | float) -> bool:
-    """``math.isfinite`` that says False (instead of raising OverflowError) for an int beyond float range."""
-    try:
-        return math.isfinite(value)
-    except OverflowError:
-        return False
 
 
 @dataclass(frozen=True)
@@ -56,7 +49,7 @@ class FaultSettings:
                 if not isinstance(value, bool):
                     raise ValueError(f"fault {f.name}: expected true/false, got {value!r}")
                 continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not is_finite(value):
                 raise ValueError(f"fault {f.name}: expected a finite number, got {value!r}")
             if value < 0 and f.name != "force_bias_N":
                 raise ValueError(f"fault {f.name}: must be >= 0, got {value}")

@@ -56,7 +56,6 @@ from rcbench.protocols.backplane import (
     TROLLEY_POSITION, WORLD_MEASUREMENT, BackplaneConfig,
 )
 from rcbench.protocols.crane import AXES
-from rcbench.protocols.iiwa import HOME_POSE
 
 DEFAULT_CONFIG_PATH = Path(__file__).with_name("plant.toml")
 #: A wake this far behind the world's time is a pause of this process (SIGSTOP, the host): the set-points

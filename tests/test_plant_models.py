@@ -55,10 +55,10 @@ def test_estimate_stiffness_exact_values():
     (lambda: horizontal_force_eq1(0.1, 0.0, 2.0), "mass_kg must be > 0"),
     (lambda: horizontal_force_eq1(0.1, -5.0, 2.0), "mass_kg must be > 0"),
     (lambda: horizontal_force_eq1(0.1, 10.0, 0.0), "rope_m must be > 0"),
-    (lambda: horizontal_force_eq1(float("nan"), 10.0, 2.0), "L_m must be finite"),
+    (lambda: horizontal_force_eq1(float("nan"), 10.0, 2.0), "L_m must be a finite number"),
     (lambda: horizontal_force_eq1(2.0, 10.0, 2.0), "smaller than the rope length"),
     (lambda: horizontal_force_eq1(0.1, 10.0, 2.0, tension_N=-1.0), "tension_N must be >= 0"),
-    (lambda: estimate_stiffness(float("nan"), 2.0), "mass_kg must be finite"),
+    (lambda: estimate_stiffness(float("nan"), 2.0), "mass_kg must be a finite number"),
     (lambda: estimate_stiffness(10.0, 2.0, linear_fraction=1.0), "linear_fraction must be < 1"),
     (lambda: estimate_stiffness(10.0, 2.0, linear_fraction=0.0), "linear_fraction must be > 0"),
 ])
@@ -254,13 +254,13 @@ def test_align_places_payload_at_rest_with_zero_force():
     ({"mass_kg": 0.0}, "mass_kg must be > 0"),
     ({"mass_kg": -1.0}, "mass_kg must be > 0"),
     ({"rope_m": 0.0}, "rope_m must be > 0"),
-    ({"rope_m": float("nan")}, "rope_m must be finite"),
-    ({"mass_kg": float("inf")}, "mass_kg must be finite"),
+    ({"rope_m": float("nan")}, "rope_m must be a finite number"),
+    ({"mass_kg": float("inf")}, "mass_kg must be a finite number"),
     ({"contact": "glue"}, "contact must be one of"),
     ({"contact_stiffness_N_per_m": 0.0}, "contact_stiffness_N_per_m must be > 0"),
     ({"contact_damping_Ns_per_m": -1.0}, "contact_damping_Ns_per_m must be >= 0"),
     ({"max_substep_s": 0.05}, "max_substep_s must be <= 0.01"),
-    ({"mass_kg": "10"}, "mass_kg must be a number"),
+    ({"mass_kg": "10"}, "mass_kg must be a finite number"),
 ])
 def test_bad_parameters_rejected(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -270,9 +270,9 @@ def test_bad_parameters_rejected(kwargs, match):
 @pytest.mark.parametrize("args, match", [
     ((0.0, 0.0, 0.0), "dt_s must be > 0"),
     ((-0.001, 0.0, 0.0), "dt_s must be > 0"),
-    ((float("nan"), 0.0, 0.0), "dt_s must be finite"),
-    ((DT, float("nan"), 0.0), "ee_x_m must be finite"),
-    ((DT, 0.0, float("inf")), "trolley_x_m must be finite"),
+    ((float("nan"), 0.0, 0.0), "dt_s must be a finite number"),
+    ((DT, float("nan"), 0.0), "ee_x_m must be a finite number"),
+    ((DT, 0.0, float("inf")), "trolley_x_m must be a finite number"),
 ])
 def test_bad_step_inputs_rejected_without_changing_state(args, match):
     pendulum = DynamicPendulum()

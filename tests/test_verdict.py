@@ -297,7 +297,7 @@ class Holding:
 def test_the_attempt_judge_starts_again_after_it_was_closed(tmp_path):
     """A stop while judging closes the judge; the next attempt's judging starts a new one instead of
     writing into the closed pipe (which ended a whole suite with a BrokenPipeError)."""
-    from rcbench.harness.commands.trials import AttemptJudge
+    from rcbench.harness.live.session import AttemptJudge
 
     judge = AttemptJudge()
     try:
@@ -315,7 +315,7 @@ def test_a_judge_that_does_not_answer_in_time_is_abandoned_without_waiting_and_r
     import os
 
     from rcbench.harness.verdict.analysis import JUDGE_NICE
-    from rcbench.harness.commands.trials import AttemptJudge
+    from rcbench.harness.live.session import AttemptJudge
 
     class TimedOut:                      # the hold ran out at once: no answer yet
         def hold(self, duration_s, name, until):
@@ -341,7 +341,7 @@ def test_a_judge_that_does_not_answer_in_time_is_abandoned_without_waiting_and_r
 def test_an_attempt_stopped_while_being_judged_is_judged_again_and_keeps_its_re_run(tmp_path):
     """A supervisor stop in the hold while the judge reads the recording left the attempt "unknown", and an
     invalid attempt then got no re-run (exit 3 where a valid attempt was still possible)."""
-    from rcbench.harness.commands.trials import run_attempts
+    from rcbench.harness.live.session import run_attempts
 
     done = SimpleNamespace(completed=True, reason="")
 

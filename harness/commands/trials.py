@@ -22,29 +22,22 @@ the hardware sending nothing (``rcbench.harness.live.hardware``).
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from rcbench.harness.live.session import EMULATORS
 from rcbench.protocols.backplane import DEFAULT_BASE_PORT, DEFAULT_BENCH, BackplaneConfig
 from rcbench.protocols.iiwa import COMMAND_PORT, STATE_PORT
 
 if TYPE_CHECKING:
     from rcbench.harness.live.hardware import HardwareSetup
 
-EMULATORS = ("plant", "iiwa", "crane")
-CONTROL_RT_PRIORITY = 50     # the control loop ...
-EMULATOR_RT_PRIORITY = 40    # ... above the emulated devices' loops, which are above everything else
 DEFAULT_ATTEMPTS = 3         # an INVALID attempt is run again, up to 3 attempts per trial in all
-ATTEMPT_JUDGE_TIMEOUT_S = 60.0
-START_TRIES = 3              # a move to the start pose stopped by the supervisor is tried again, 3 tries in all
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -276,274 +269,64 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
-    from rcbench.emulators.launcher import EmulatorSet
-    from rcbench.harness.live.crane_client import CraneClient
-    from rcbench.harness.live.iiwa_client import IiwaClient
-    from rcbench.harness.recording.recorder import Recorder, default_attachments, default_metadata
-    from rcbench.harness.live.runtime import ControlRuntime
-    from rcbench.harness.live.placement import CpuPlacement, PmQos
-    from rcbench.harness.live.scheduler import GcPause, disable_realtime, enable_realtime
-    from rcbench.harness.live.witness import Witness
+    """The suite on a :class:`SuiteBench`: connect, reach the start pose, the trials; then the verdict from
+    the recording.  Ctrl-C or SIGTERM stops the robot and the crane safely before the bench is released."""
+    from rcbench.harness.live.session import SuiteBench
 
     t_start = time.monotonic()
-    backplane = BackplaneConfig(args.bench, args.base_port) if target.emulated else None
-    emulators = None
-    session = None
-    stop_requested = {"signal": None}
-
-    def on_signal(signum, _frame):
-        stop_requested["signal"] = signum
-        raise KeyboardInterrupt
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    recorder = runtime = iiwa = crane = witness = judge = None
-    outcomes = []
-    realtime: dict[str, str] = {}
-    placement = None if args.no_affinity else CpuPlacement(isolate=args.isolate_control_cpu)
-    pm_qos = PmQos()
-
-    def bench_pids() -> list[int]:
-        procs = [*(emulators.processes.values() if emulators else ()), witness and witness.proc, judge and judge.proc]
-        return [os.getpid(), *(p.pid for p in procs if p is not None), *([recorder.writer_pid] if recorder else [])]
-
-    def place() -> None:
-        """Control thread (this one) on its CPU, every other bench thread elsewhere (again at each attempt:
-        a thread started meanwhile inherits its starter's CPU)."""
-        if placement is not None:
-            realtime["affinity"] = placement.place(threading.get_native_id(), bench_pids())
+    outcomes: list = []
+    bench = SuiteBench(suite, trials, target, args, _emulator_args(args, target), out, console)
     try:
-        if target.emulated:
-            console.print(f"starting emulators {', '.join(EMULATORS)} on bench {backplane.bench!r} (loopback)")
-            emulators = EmulatorSet(backplane, EMULATORS, _emulator_args(args, target), log_dir=out / "emulator-logs",
-                                    realtime_priority=EMULATOR_RT_PRIORITY if args.emulator_realtime else None)
-            emulators.start(timeout_s=30.0)
-            console.print(f"emulators alive after {time.monotonic() - t_start:.1f} s")
-            from rcbench.protocols.backplane import open_session
-
-            session = open_session(backplane, "harness")
-        align_pub = session.declare_publisher(backplane.keys.control("plant")) if session else None
-        metadata = default_metadata({
-            "suite": {"name": suite.name, "period_s": suite.period_s, "trials": ",".join(t.name for t in trials)},
-            "target": {"emulated": target.emulated, "robot": f"{target.robot_ip}:{target.robot_port}",
-                       "pc": f"{target.pc_ip}:{target.pc_port}", "crane_channel": target.crane_channel,
-                       "emulator_profile": args.emulator_profile if target.emulated else "n/a",
-                       "robot_kinematics": target.setup.kinematics.describe(), "crane_robot_x": str(target.setup.robot_x)},
-        })
-        recorder = Recorder(out / "trials.mcap", backplane, metadata, default_attachments(suite.source_text),
-                            live_port=args.live)
-        recorder.start()
-        setup = target.setup
-        iiwa = IiwaClient((target.robot_ip, target.robot_port), (target.pc_ip, target.pc_port),
-                          kinematics=setup.kinematics)
-        crane = CraneClient(target.crane_channel, setup.rated_speeds, bitrate=setup.crane_bitrate,
-                            bus_options=setup.crane_bus_options, robot_x=setup.robot_x)
-
-        def dead() -> tuple[str, ...]:
-            if emulators is None:
-                return ()
-            return tuple(n for n, ok in emulators.alive().items() if not ok)
-
-        def align() -> None:
-            if align_pub is not None:
-                align_pub.put(json.dumps({"align": True}))   # no wait: the trial starts with a rest
-
-        if args.attempts > 1:
-            judge = AttemptJudge()
-        if not args.no_witness:
-            # before the control thread goes SCHED_FIFO: the witness is an ordinary process (its canaries
-            # raise themselves to SCHED_FIFO 99)
-            # the control thread (this one) apart from the harness's other threads (its Zenoh I/O)
-            control = threading.get_native_id()
-            pids = {"control": f"{os.getpid()}/{control}", "harness-io": f"{os.getpid()}/-{control}",
-                    "recorder": recorder.writer_pid}
-            if emulators is not None:
-                pids.update({name: proc.pid for name, proc in emulators.processes.items()})
-            witness = Witness(recorder, pids, canaries=not args.no_canaries)
-            recorder.event("info", "bench witness: " + witness.start())
-        if not args.no_realtime:
-            realtime.update(enable_realtime(CONTROL_RT_PRIORITY))
-        realtime["affinity"] = "off (--no-affinity)"
-        place()
-        realtime["pm_qos"] = "off (--no-pm-qos)" if args.no_pm_qos else pm_qos.acquire()
-        if emulators is not None:
-            realtime.update({f"emulator {k}": v for k, v in emulators.realtime.items()})
-        recorder.event("info", "realtime: " + "; ".join(f"{k}: {v}" for k, v in realtime.items()))
-        # No pause longer than the PLC watchdog (3 command periods) between phases: the collector stays
-        # off for the whole suite (collected and frozen before it).
-        with RichProgress(console, len(trials)) as progress, GcPause():
-            runtime = ControlRuntime(suite, iiwa, crane, recorder, dead_emulators=dead, align_plant=align,
-                                     progress=progress, method=args.method)
-            runtime.connect(timeout_s=10.0)
-            start = reach_start(runtime, START_TRIES, dead, console)
-            if not start.completed:
-                # A supervisor stop before the first trial (fault, lost wire): never start a trial from a
-                # pose it was not planned for, with a crane that was just disabled.
-                console.print(f"[red]could not reach the start pose: {start.reason}; no trial run[/red]")
-            else:
-                run_attempts(runtime, trials, args.attempts, out / "trials.mcap", console, dead, outcomes, judge,
-                             before_attempt=place)
-            runtime.safe_stop()          # the orderly end: robot holds, crane zeroed then disabled
-    except KeyboardInterrupt:
-        console.print(f"[yellow]interrupted ({signal.Signals(stop_requested['signal'] or signal.SIGINT).name}); "
-                      f"stopping safely[/yellow]")
-        if recorder is not None:
-            recorder.event("warning", "suite interrupted by the operator")
-        if runtime is not None:
-            runtime.safe_stop()
-    finally:
-        disable_realtime()
-        pm_qos.release()
-        if placement is not None:
-            placement.release([os.getpid()])
-        if recorder is not None and realtime:
-            try:
-                recorder.add_metadata("realtime", realtime)     # what was obtained, in the file
-            except (RuntimeError, OSError):
-                pass                                             # (the recorder never started)
-        if witness is not None:
-            witness.stop()               # before the recorder: it holds a write end of the recorder's pipe
-        if judge is not None:
-            judge.close()
-        for client in (iiwa, crane):
-            if client is not None:
-                client.close()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-        if recorder is not None:
-            recorder.close()
-        if session is not None:
-            session.close()
-        if emulators is not None:
-            emulators.stop()
+        with bench:
+            _run_trials(bench, trials, args, console, outcomes)
+    except KeyboardInterrupt:        # while the bench started or stopped: nothing to stop safely yet / any more
+        _print_interrupted(console, bench)
     wall_s = time.monotonic() - t_start
     for o in outcomes:
         console.print(f"trial {o.name} attempt {o.extra.get('attempt', 1)}: "
                       f"{'completed' if o.completed else 'STOPPED: ' + o.reason} "
                       f"({o.cycles} cycles, {o.overruns} overruns, {o.late_wakeups} late wake-ups)")
-    if recorder is None:
+    if bench.recorder is None:
         return 1
     # the trials' own real time: every attempt that ran (a re-run of an invalid attempt is trial time too)
     trial_time_s = sum(o.duration_s for o in outcomes) if outcomes else sum(t.trapezoid.duration_s for t in trials)
-    return report(out, console, wall_s, trial_time_s, realtime, interrupted=stop_requested["signal"] is not None,
+    return report(out, console, wall_s, trial_time_s, bench.realtime, interrupted=bench.stop_signal is not None,
                   figures_on=not args.no_figures)
 
 
-def run_attempts(runtime, trials, max_attempts: int, mcap: Path, console, dead, outcomes: list,
-                 judge: "AttemptJudge | None", before_attempt=lambda: None) -> None:
-    """Each trial until an attempt is valid (PASS or FAIL) or ``max_attempts`` were run; between attempts
-    the robot holds while the recording judges the attempt."""
-    suite = runtime.suite
+def _run_trials(bench, trials, args, console, outcomes: list) -> None:
+    """Connect, the start pose, every trial's attempts, the orderly end -- or, interrupted, the safe stop."""
+    from rcbench.harness.live.runtime import ControlRuntime
+    from rcbench.harness.live.scheduler import GcPause
+    from rcbench.harness.live.session import START_TRIES, reach_start, run_attempts
 
-    def back_to_start(after: str) -> bool:
-        hold = runtime.hold(suite.supervisor.settle_s, f"settle after {after}")
-        back = reach_start(runtime, START_TRIES, dead, console) if hold.completed else hold
-        if not back.completed:
-            console.print(f"[red]could not return to the start pose: {back.reason}[/red]")
-        return back.completed
-
-    for i, spec in enumerate(trials):
-        for attempt in range(1, max_attempts + 1):
-            before_attempt()
-            outcome = runtime.run_trial(spec, attempt)
-            outcomes.append(outcome)
-            if not outcome.completed:
-                console.print(f"[red]trial {spec.name} attempt {attempt} stopped by the supervisor: "
-                              f"{outcome.reason}[/red]")
-                if dead():
-                    return           # (the next phase re-enables the crane: ControlRuntime.run_phase)
-            if attempt == max_attempts or judge is None:
-                break
-            status, why = judge.judge(runtime, mcap, spec.name, attempt)
-            if status == "unknown":
-                # stopped (or no answer) while judging: the attempt is in the recording all the same, so
-                # it is judged again from the start pose -- an invalid attempt must not lose its re-run
-                console.print(f"[yellow]trial {spec.name} attempt {attempt} not judged ({why}); "
-                              f"judging it again from the start pose[/yellow]")
-                if not back_to_start(f"an unjudged {spec.name} attempt"):
-                    return
-                status, why = judge.judge(runtime, mcap, spec.name, attempt)
-            console.print(f"trial {spec.name} attempt {attempt}: {status}" + (f" — {why}" if why else ""))
-            if status != "INVALID":
-                break
-            if not back_to_start(spec.name):
-                return
-        if i == len(trials) - 1 or not back_to_start(spec.name):
-            return
+    runtime = None
+    try:
+        # No pause longer than the PLC watchdog (3 command periods) between phases: the collector stays
+        # off for the whole suite (collected and frozen before it).
+        with RichProgress(console, len(trials)) as progress, GcPause():
+            runtime = ControlRuntime(bench.suite, bench.iiwa, bench.crane, bench.recorder, dead_emulators=bench.dead,
+                                     align_plant=bench.align, progress=progress, method=args.method)
+            runtime.connect(timeout_s=10.0)
+            start = reach_start(runtime, START_TRIES, bench.dead, console)
+            if not start.completed:
+                # A supervisor stop before the first trial (fault, lost wire): never start a trial from a
+                # pose it was not planned for, with a crane that was just disabled.
+                console.print(f"[red]could not reach the start pose: {start.reason}; no trial run[/red]")
+            else:
+                run_attempts(runtime, trials, args.attempts, bench.recording_path, console, bench.dead, outcomes,
+                             bench.judge, before_attempt=bench.place)
+            runtime.safe_stop()          # the orderly end: robot holds, crane zeroed then disabled
+    except KeyboardInterrupt:
+        _print_interrupted(console, bench)
+        bench.recorder.event("warning", "suite interrupted by the operator")
+        if runtime is not None:
+            runtime.safe_stop()
 
 
-def reach_start(runtime, tries: int, dead, console):
-    """The move to the start pose, tried again (up to ``tries`` in all) after a supervisor stop: the crane
-    re-enabled, a settle, another move.  Every stop stays in the recording and in the verdict: the analysis
-    judges it the controllers' failure unless the bench witness saw interference before it."""
-    start = runtime.move_to_start()
-    for attempt in range(2, tries + 1):
-        if start.completed or dead():
-            break
-        console.print(f"[yellow]move to start stopped: {start.reason}; the crane re-enabled, trying again "
-                      f"({attempt} of {tries}; the stop stays in the verdict)[/yellow]")
-        hold = runtime.hold(runtime.suite.supervisor.settle_s, "settle after a stop")   # (re-enables the crane)
-        start = runtime.move_to_start() if hold.completed else hold
-    return start
-
-
-class AttemptJudge:
-    """A low-priority process (``python -m rcbench.harness.verdict.analysis --serve``, started before the suite)
-    that judges an attempt from the recording while the robot holds and the crane is fed: the same
-    analysis as the final verdict, nothing forked from the real-time process mid-run."""
-
-    def __init__(self) -> None:
-        self._abandoned: list = []          # killed mid-suite, not yet reaped
-        self._start()
-
-    def _start(self) -> None:
-        import subprocess
-
-        self._abandoned = [p for p in self._abandoned if p.poll() is None]      # (poll reaps the dead)
-
-        self.proc = subprocess.Popen([sys.executable, "-m", "rcbench.harness.verdict.analysis", "--serve"],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
-
-    def judge(self, runtime, mcap: Path, trial: str, attempt: int) -> tuple[str, str]:
-        """(status, why); ("unknown", why) if it could not be judged."""
-        import select
-
-        if self.proc.stdin.closed or self.proc.poll() is not None:
-            self._start()          # abandoned after a stop or a timeout while judging (or it ended): a new one
-        try:
-            self.proc.stdin.write(f"{mcap}\t{trial}\t{attempt}\n")
-            self.proc.stdin.flush()
-        except (BrokenPipeError, OSError, ValueError) as exc:     # (ValueError: its pipe closed)
-            self.abandon()
-            return "unknown", f"the judge could not be asked: {exc}"
-        answered = lambda: bool(select.select([self.proc.stdout], [], [], 0)[0])   # noqa: E731
-        hold = runtime.hold(ATTEMPT_JUDGE_TIMEOUT_S, f"judging {trial} attempt {attempt}", until=answered)
-        if not answered():
-            self.abandon()
-            return "unknown", f"stopped while judging: {hold.reason}" if not hold.completed else "no answer in time"
-        body = json.loads(self.proc.stdout.readline() or '{"error": "the judge ended"}')
-        if "error" in body:
-            return "unknown", f"the attempt could not be judged: {body['error']}"
-        return body["status"], "; ".join(body["invalid_reasons"] or body["failures"])
-
-    def abandon(self) -> None:
-        """Kill the judge without waiting for it: mid-suite the control thread must be back in its loop
-        within a PLC watchdog period, and a process's exit takes as long as its scheduler gives it.
-        Reaped by :meth:`close` (or when the next one is started)."""
-        if self.proc.poll() is None:
-            self.proc.kill()
-        for stream in (self.proc.stdin, self.proc.stdout):
-            try:
-                stream.close()
-            except (BrokenPipeError, OSError):
-                pass
-        self._abandoned.append(self.proc)
-
-    def close(self) -> None:
-        """At the end of the suite: the judge (and every abandoned one) killed and reaped."""
-        self.abandon()
-        for proc in self._abandoned:
-            proc.wait()
-        self._abandoned.clear()
+def _print_interrupted(console, bench) -> None:
+    name = signal.Signals(bench.stop_signal or signal.SIGINT).name
+    console.print(f"[yellow]interrupted ({name}); stopping safely[/yellow]")
 
 
 def report(out: Path, console, wall_s: float, trial_time_s: float, realtime: dict, interrupted: bool,

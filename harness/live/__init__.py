@@ -1,5 +1,7 @@
 """The live run: what happens while a trial runs (docs/design.md §2, §4, §5).
 
+- ``session``: one suite run -- the bench it holds (``SuiteBench``, a context manager) and the trial
+  loop (attempts, their judge, the start pose).
 - ``runtime``: the control loop hosting both admittance controllers, its phases (move, hold, trial).
 - ``scheduler``: the loop's clock -- absolute deadlines, the short spin, real-time priority.
 - ``supervisor``: the safety checks made every cycle before anything is sent.

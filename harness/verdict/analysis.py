@@ -22,6 +22,7 @@ import struct
 import sys
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 from enum import Enum
 from io import BytesIO
 from pathlib import Path
@@ -697,11 +698,97 @@ def _criterion(name: str, measured: float | None, limit: Limit, note: str = "",
     return CriterionResult(name, measured, lim, limit.comparator, unit, passed, limit.source, note, CRITERIA[name][2])
 
 
-def _largest_command_step_mm(rec: Recording, a: int, b: int) -> tuple[float | None, str]:
-    """The largest distance between two consecutive pose commands sent in [a, b] (mm): the robot
-    executes any destination, so this is what stands between the controllers and a jump."""
-    cmd = rec.array("/iiwa/command")
-    cmd = cmd[_window(rec.column("/iiwa/command", "t_ns"), a, b)]
+Measured = tuple["float | None", str]          # a metric's value (None: not measured) and its note
+
+
+@dataclass
+class _TrialWindow:
+    """One attempt's slice of the recording -- what every metric function reads."""
+
+    rec: Recording
+    suite: Suite
+    spec: TrialSpec
+    d: _Derived
+    a: int                       # the attempt's first and last monotonic ns
+    b: int
+    cyc: np.ndarray              # /control/cycle within [a, b]
+    tim: np.ndarray              # /control/timing within [a, b]
+    timing_recorded: bool        # /control/timing is in the file at all
+    model: Any                   # the design model's response to the trial's trapezoid
+
+    @property
+    def tt(self) -> np.ndarray:
+        return self.cyc["trial_time_s"]
+
+    @property
+    def gap_m(self) -> np.ndarray:
+        return self.cyc["x_r_m"] - self.cyc["x_c_m"]
+
+    def model_force_N(self) -> np.ndarray:
+        return np.interp(self.tt, self.model.t_s, self.model.force_N)
+
+    @cached_property
+    def loop(self) -> "LoopTiming":
+        """The loop's timing against its original grid (overruns and wake error share it)."""
+        return loop_timing(self.tim, int(round(self.suite.period_s * 1e9)))
+
+
+# --- the controllers' criteria: one metric function each ------------------------------------------------
+
+def _velocity_error_rms(w: _TrialWindow) -> Measured:
+    lo, hi = w.spec.trapezoid.motion_window()
+    motion = (w.tt >= lo) & (w.tt <= hi)
+    if not motion.any():
+        return None, ""
+    m_vxr = np.interp(w.tt, w.model.t_s, w.model.v_xr_mps)
+    return float(np.sqrt(np.mean((w.cyc["v_xr_mps"][motion] - m_vxr[motion]) ** 2))), ""
+
+
+def _peak_force(w: _TrialWindow) -> Measured:
+    return (float(np.max(w.cyc["force_N"])) if len(w.cyc) else None), ""
+
+
+def _force_error_rms(w: _TrialWindow) -> Measured:
+    if not len(w.cyc):
+        return None, ""
+    return float(np.sqrt(np.mean((w.cyc["force_N"] - w.model_force_N()) ** 2))), ""
+
+
+def _final_gap(w: _TrialWindow) -> Measured:
+    if not len(w.cyc):
+        return None, ""
+    tt, gap = w.tt, w.gap_m
+    rest = tt < w.spec.trapezoid.rest_s
+    base = float(np.mean(gap[rest])) if rest.any() else float(gap[0])
+    tail = tt >= tt[-1] - 0.2
+    return abs(float(np.mean(gap[tail])) - base), "relative to the gap at rest"
+
+
+def _residual_sway(w: _TrialWindow) -> Measured:
+    """The plant's truth if recorded, else from the gap (payload in contact with the flange)."""
+    win_ns = int(w.suite.analysis.sway_window_s * 1e9)
+    truth_all = w.rec.array("/plant/truth")
+    truth = truth_all[_window(w.rec.column("/plant/truth", "t_ns"), w.b - win_ns, w.b)] if len(truth_all) else truth_all
+    if len(truth) >= 3:
+        sway, ts, how = truth["sway_rad"], truth["t_ns"], "from /plant/truth sway angle"
+    elif len(w.cyc) >= 3:
+        sel = w.cyc["t_ns"] >= w.b - win_ns
+        sway = np.arcsin(np.clip(w.gap_m[sel] / w.suite.environment.rope_m, -1, 1))
+        ts, how = w.cyc["t_ns"][sel], "estimated from x_r - x_c (no plant truth)"
+    else:
+        return None, ""
+    if len(sway) < 3:
+        return None, ""
+    x = (ts - ts[0]) / 1e9
+    coef = np.polyfit(x, sway, 1)
+    return float(np.degrees(np.max(np.abs(sway - np.polyval(coef, x))))), how
+
+
+def _robot_command_step_max(w: _TrialWindow) -> Measured:
+    """The largest distance between two consecutive pose commands sent (mm): the robot executes any
+    destination, so this is what stands between the controllers and a jump."""
+    cmd = w.rec.array("/iiwa/command")
+    cmd = cmd[_window(w.rec.column("/iiwa/command", "t_ns"), w.a, w.b)]
     if len(cmd) < 2:
         return None, "fewer than 2 pose commands recorded"
     p = np.column_stack((cmd["x_m"], cmd["y_m"], cmd["z_m"]))
@@ -709,102 +796,117 @@ def _largest_command_step_mm(rec: Recording, a: int, b: int) -> tuple[float | No
     return float(steps_mm.max()), f"over {len(cmd)} commands"
 
 
+def _watchdog_trips(w: _TrialWindow) -> Measured:
+    if not len(w.cyc):
+        return None, ""
+    return float(_edges((w.cyc["crane_faults"] & rs.CRANE_FAULT_BITS["watchdog"]) != 0)), ""
+
+
+def _contact_losses(w: _TrialWindow) -> Measured:
+    if not len(w.cyc):
+        return None, ""
+    an, trap, cyc = w.suite.analysis, w.spec.trapezoid, w.cyc
+    need_contact = ((cyc["v_xd_mps"] > an.contact_speed_fraction * trap.v_peak_mps)
+                    & (w.model_force_N() > an.contact_gate_factor * an.contact_threshold_N))
+    lost = need_contact & (cyc["force_N"] < an.contact_threshold_N)
+    return float(_runs_at_least(lost, cyc["t_ns"], an.contact_min_duration_s * 1e9)), ""
+
+
+def _loop_overruns(w: _TrialWindow) -> Measured:
+    return (float(w.loop.overruns) if len(w.tim) else None), w.loop.overrun_note()
+
+
+# --- the bench's conditions -------------------------------------------------------------------------------
+
+def _wake_error_p99(w: _TrialWindow) -> Measured:
+    return _p99_ms(w.loop.wake_error_ns, w.suite.analysis.min_samples, stream_recorded=w.timing_recorded)
+
+
+def _matched_latency_p99(tx_t: np.ndarray, lat_ns: np.ndarray, w: _TrialWindow, what: str) -> Measured:
+    lat = lat_ns[_window(tx_t, w.a, w.b)]
+    matched = lat[lat >= 0]
+    note = f"{len(matched)} of {len(lat)} {what} matched" if len(lat) else ""
+    return _p99_ms(matched, w.suite.analysis.min_samples, note, stream_recorded=len(tx_t) > 0)
+
+
+def _udp_latency_p99(w: _TrialWindow) -> Measured:
+    return _matched_latency_p99(w.d.udp_tx_t, w.d.udp_lat, w, "commands")
+
+
+def _can_latency_p99(w: _TrialWindow) -> Measured:
+    return _matched_latency_p99(w.d.can_tx_t, w.d.can_lat, w, "frames")
+
+
+def _force_to_crane_p99(w: _TrialWindow) -> Measured:
+    f2c = w.d.f2c_lat[_window(w.d.can_tx_t, w.a, w.b)]
+    return _p99_ms(f2c[f2c >= 0], w.suite.analysis.min_samples, stream_recorded=len(w.d.can_tx_t) > 0)
+
+
+def _state_jitter_p99(w: _TrialWindow) -> Measured:
+    rx_all_t = w.rec.column("/wire/udp/rx", "t_ns")
+    rx_t = rx_all_t[_window(rx_all_t, w.a, w.b)]
+    n_min = w.suite.analysis.min_samples
+    if len(rx_t) < 3:
+        return _p99_ms(np.zeros(0), n_min, stream_recorded=len(rx_all_t) > 0)
+    ia = np.diff(rx_t).astype(np.float64)
+    return _p99_ms(np.abs(ia - np.median(ia)), n_min, f"median inter-arrival {np.median(ia) / 1e6:.2f} ms")
+
+
+#: The metric of each criterion of :data:`CRITERIA` but the witness's (:func:`witness_criteria` measures
+#: those together) and ``supervisor_stops`` (the attempt's stop, which :func:`classify` also reads).
+METRICS = {
+    "velocity_error_rms_mps": _velocity_error_rms,
+    "peak_force_N": _peak_force,
+    "force_error_rms_N": _force_error_rms,
+    "final_gap_m": _final_gap,
+    "residual_sway_deg": _residual_sway,
+    "robot_command_step_max_mm": _robot_command_step_max,
+    "watchdog_trips": _watchdog_trips,
+    "contact_losses": _contact_losses,
+    "loop_overruns": _loop_overruns,
+    "wake_error_p99_ms": _wake_error_p99,
+    "udp_latency_p99_ms": _udp_latency_p99,
+    "can_latency_p99_ms": _can_latency_p99,
+    "force_to_crane_p99_ms": _force_to_crane_p99,
+    "state_jitter_p99_ms": _state_jitter_p99,
+}
+#: bench conditions that only real hardware may leave unmeasured (the emulators always record both ends)
+_HARDWARE_ONLY_GAPS = frozenset({"udp_latency_p99_ms", "can_latency_p99_ms", "force_to_crane_p99_ms"})
+
+
+def _stop_reason(w: _TrialWindow, seg: dict) -> str | None:
+    """The attempt's supervisor stop: its end record's reason, else the first code in /control/cycle."""
+    stop = seg["outcome"].get("stop_reason") if seg["outcome"] else None
+    sup_codes = w.cyc["supervisor"][w.cyc["supervisor"] != 0]
+    if stop is None and len(sup_codes):
+        stop = f"supervisor code {int(sup_codes[0])} in /control/cycle"
+    return stop
+
+
 def _analyze_trial(rec: Recording, suite: Suite, spec: TrialSpec, seg: dict, d: _Derived,
                    attempt: int = 1) -> TrialResult:
     a, b = seg["start"], seg["end"]
-    cyc_all = rec.array("/control/cycle")
-    cyc = cyc_all[_window(rec.column("/control/cycle", "t_ns"), a, b)]
     tim_all = rec.array("/control/timing")
-    tim = tim_all[_window(rec.column("/control/timing", "wake_ns"), a, b)]
-    trap = spec.trapezoid
-    model = _model(suite, spec)
+    w = _TrialWindow(rec, suite, spec, d, a, b,
+                     cyc=rec.array("/control/cycle")[_window(rec.column("/control/cycle", "t_ns"), a, b)],
+                     tim=tim_all[_window(rec.column("/control/timing", "wake_ns"), a, b)],
+                     timing_recorded=len(tim_all) > 0, model=_model(suite, spec))
     notes: list[str] = []
-    measured: dict[str, tuple[float | None, str]] = {}
-    tt = cyc["trial_time_s"]
-    if len(cyc) == 0:
+    if len(w.cyc) == 0:
         notes.append("no control cycles recorded in this trial")
-    m_vxr = np.interp(tt, model.t_s, model.v_xr_mps)
-    m_f = np.interp(tt, model.t_s, model.force_N)
-    lo, hi = trap.motion_window()
-    motion = (tt >= lo) & (tt <= hi)
-    measured["velocity_error_rms_mps"] = (
-        float(np.sqrt(np.mean((cyc["v_xr_mps"][motion] - m_vxr[motion]) ** 2))) if motion.any() else None, "")
-    measured["peak_force_N"] = (float(np.max(cyc["force_N"])) if len(cyc) else None, "")
-    measured["force_error_rms_N"] = (float(np.sqrt(np.mean((cyc["force_N"] - m_f) ** 2))) if len(cyc) else None, "")
-    gap = cyc["x_r_m"] - cyc["x_c_m"]
-    if len(cyc):
-        rest = tt < trap.rest_s
-        base = float(np.mean(gap[rest])) if rest.any() else float(gap[0])
-        tail = tt >= tt[-1] - 0.2
-        measured["final_gap_m"] = (abs(float(np.mean(gap[tail])) - base), "relative to the gap at rest")
-    else:
-        measured["final_gap_m"] = (None, "")
-    # residual sway: the plant's truth if recorded, else from the gap (payload in contact with the flange)
-    win_ns = int(suite.analysis.sway_window_s * 1e9)
-    truth_all = rec.array("/plant/truth")
-    truth = truth_all[_window(rec.column("/plant/truth", "t_ns"), b - win_ns, b)] if len(truth_all) else truth_all
-    if len(truth) >= 3:
-        sway, ts, how = truth["sway_rad"], truth["t_ns"], "from /plant/truth sway angle"
-    elif len(cyc) >= 3:
-        sel = cyc["t_ns"] >= b - win_ns
-        sway = np.arcsin(np.clip(gap[sel] / suite.environment.rope_m, -1, 1))
-        ts, how = cyc["t_ns"][sel], "estimated from x_r - x_c (no plant truth)"
-    else:
-        sway, ts, how = np.zeros(0), np.zeros(0), ""
-    if len(sway) >= 3:
-        x = (ts - ts[0]) / 1e9
-        coef = np.polyfit(x, sway, 1)
-        measured["residual_sway_deg"] = (float(np.degrees(np.max(np.abs(sway - np.polyval(coef, x))))), how)
-    else:
-        measured["residual_sway_deg"] = (None, "")
-    measured["robot_command_step_max_mm"] = _largest_command_step_mm(rec, a, b)
-    watchdog = (cyc["crane_faults"] & rs.CRANE_FAULT_BITS["watchdog"]) != 0
-    measured["watchdog_trips"] = (float(_edges(watchdog)) if len(cyc) else None, "")
-    an = suite.analysis
-    need_contact = ((cyc["v_xd_mps"] > an.contact_speed_fraction * trap.v_peak_mps)
-                    & (m_f > an.contact_gate_factor * an.contact_threshold_N))
-    lost = need_contact & (cyc["force_N"] < an.contact_threshold_N)
-    measured["contact_losses"] = (float(_runs_at_least(lost, cyc["t_ns"], an.contact_min_duration_s * 1e9))
-                                  if len(cyc) else None, "")
-    n_min = suite.analysis.min_samples
-    loop = loop_timing(tim, int(round(suite.period_s * 1e9)))
-    measured["loop_overruns"] = (float(loop.overruns) if len(tim) else None, loop.overrun_note())
-    measured["wake_error_p99_ms"] = _p99_ms(loop.wake_error_ns, n_min, stream_recorded=len(tim_all) > 0)
-    sl = _window(d.udp_tx_t, a, b)
-    lat = d.udp_lat[sl]
-    measured["udp_latency_p99_ms"] = _p99_ms(lat[lat >= 0], n_min, f"{np.count_nonzero(lat >= 0)} of {len(lat)} "
-                                                                   f"commands matched" if len(lat) else "",
-                                             stream_recorded=len(d.udp_tx_t) > 0)
-    sl = _window(d.can_tx_t, a, b)
-    lat = d.can_lat[sl]
-    measured["can_latency_p99_ms"] = _p99_ms(lat[lat >= 0], n_min, f"{np.count_nonzero(lat >= 0)} of {len(lat)} "
-                                                                   f"frames matched" if len(lat) else "",
-                                             stream_recorded=len(d.can_tx_t) > 0)
-    f2c = d.f2c_lat[sl]
-    measured["force_to_crane_p99_ms"] = _p99_ms(f2c[f2c >= 0], n_min, stream_recorded=len(d.can_tx_t) > 0)
-    rx_all_t = rec.column("/wire/udp/rx", "t_ns")
-    rx_t = rx_all_t[_window(rx_all_t, a, b)]
-    if len(rx_t) >= 3:
-        ia = np.diff(rx_t).astype(np.float64)
-        measured["state_jitter_p99_ms"] = _p99_ms(np.abs(ia - np.median(ia)), n_min,
-                                                  f"median inter-arrival {np.median(ia) / 1e6:.2f} ms")
-    else:
-        measured["state_jitter_p99_ms"] = _p99_ms(np.zeros(0), n_min, stream_recorded=len(rx_all_t) > 0)
-    measured.update(witness_criteria(rec.json.get(WITNESS_TOPIC, []), a, b, int(suite.analysis.witness_window_s * 1e9)))
-    stop = seg["outcome"].get("stop_reason") if seg["outcome"] else None
-    sup_codes = cyc["supervisor"][cyc["supervisor"] != 0]
-    if stop is None and len(sup_codes):
-        stop = f"supervisor code {int(sup_codes[0])} in /control/cycle"
-    measured["supervisor_stops"] = (1.0 if stop else 0.0, stop or "")
-    hardware_only_gaps = {"udp_latency_p99_ms", "can_latency_p99_ms", "force_to_crane_p99_ms"}
-    criteria = []
-    for name in (n for n in CRITERIA if n in spec.criteria):
-        limit = spec.criteria[name]
-        value, note = measured[name]
-        criteria.append(_criterion(name, value, limit, note,
-                                   not_measured_ok=name in hardware_only_gaps and not rec.emulated))
     if not seg["complete"]:
         notes.append("the recording ends before this trial's end record")
+    stop = _stop_reason(w, seg)
+    measured: dict[str, Measured] = {"supervisor_stops": (1.0 if stop else 0.0, stop or "")}
+    if any(name not in METRICS and name != "supervisor_stops" for name in spec.criteria):
+        measured.update(witness_criteria(rec.json.get(WITNESS_TOPIC, []), a, b,
+                                         int(suite.analysis.witness_window_s * 1e9)))
+    criteria = []
+    for name in (n for n in CRITERIA if n in spec.criteria):
+        value, note = METRICS[name](w) if name in METRICS else measured[name]
+        criteria.append(_criterion(name, value, spec.criteria[name], note,
+                                   not_measured_ok=name in _HARDWARE_ONLY_GAPS and not rec.emulated))
+    cyc, model = w.cyc, w.model
     signals = {k: cyc[k].astype(np.float64) for k in ("trial_time_s", "v_xd_mps", "v_xr_mps", "force_N",
                                                           "v_ac_mps", "v_c_mps", "x_r_m", "x_c_m")}
     model_sig = {"t_s": model.t_s, "v_xd_mps": model.v_xd_mps, "v_xr_mps": model.v_xr_mps,

@@ -22,6 +22,7 @@ from typing import Any
 from rcbench.controllers.admittance import AdmittanceParams
 from rcbench.controllers.simulation import SchemeParams
 from rcbench.controllers.trajectory import Trapezoid
+from rcbench.controllers.validate import is_finite
 
 SHIPPED_SUITE = "paper_experiment.toml"
 
@@ -166,14 +167,6 @@ class Suite:
 
 # --- validation helpers ------------------------------------------------------------------------------
 
-def _finite(value: int | float) -> bool:
-    """``math.isfinite`` that says False for an integer beyond the float range (TOML ints are unbounded)."""
-    try:
-        return math.isfinite(value)
-    except OverflowError:
-        return False
-
-
 def _loads(text: str, origin: str) -> dict:
     """``tomllib.loads`` with every failure a SuiteError naming the file."""
     try:
@@ -213,7 +206,7 @@ def _number(data: dict, key: str, path: str, *, default: Any = ..., positive: bo
         return default
     value = data[key]
     cond = " > 0" if positive else " >= 0" if nonnegative else ""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value) \
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not is_finite(value) \
             or (positive and value <= 0) or (nonnegative and value < 0):
         raise SuiteError(f"{full}: expected a number{cond}, got {value!r}")
     return float(value)
