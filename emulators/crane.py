@@ -55,13 +55,13 @@ import math
 import random
 import sys
 import time
-import tomllib
 from dataclasses import asdict, dataclass, field, fields, replace
 from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
 from rcbench.controllers.validate import check_finite, check_positive
+from rcbench.tomlfile import ConfigError, loads_toml, no_unknown, read_toml, table
 from rcbench.emulators.base import Emulator
 from rcbench.emulators.faults import FaultSettings, WireFaults, add_fault_arguments, faults_from_args
 from rcbench.protocols import crane as proto
@@ -240,47 +240,42 @@ class CraneConfig:
         """Build from the TOML layout; missing keys keep the defaults, unknown keys are errors."""
         try:
             return cls._from_mapping(data)
-        except ValueError as exc:
-            raise ValueError(f"{source}: {exc}") from None
+        except (ValueError, TypeError, OverflowError) as exc:    # (OverflowError: a 400-digit integer)
+            raise ConfigError(f"{source}: {exc}") from None
 
     @classmethod
     def _from_mapping(cls, data: dict[str, Any]) -> "CraneConfig":
         default = cls()
-        _no_unknown("", data, {"plc", "initial_position_m", "axes"})
+        no_unknown(data, {"plc", "initial_position_m", "axes"}, "")
         plc = _table(data, "plc")
         plc_fields = {f.name: f for f in fields(cls) if f.name not in ("initial_position_m", "axes")}
-        _no_unknown("plc.", plc, set(plc_fields))
+        no_unknown(plc, plc_fields, "plc")
         kwargs: dict[str, Any] = {}
         for name, value in plc.items():
             expected = type(getattr(default, name))
             kwargs[name] = _typed(f"plc.{name}", value, expected)
         start = _table(data, "initial_position_m")
-        _no_unknown("initial_position_m.", start, {"x", "y", "z"})
+        no_unknown(start, {"x", "y", "z"}, "initial_position_m")
         position = dict(default.initial_position_m)
         position.update({k: _typed(f"initial_position_m.{k}", v, float) for k, v in start.items()})
         axes_table = _table(data, "axes")
-        _no_unknown("axes.", axes_table, set(AXES))
+        no_unknown(axes_table, set(AXES), "axes")
         axes = dict(default.axes)
-        for axis, table in axes_table.items():
-            if not isinstance(table, dict):
-                raise ValueError(f"axes.{axis} must be a table")
-            known = {f.name for f in fields(AxisConfig)}
-            _no_unknown(f"axes.{axis}.", table, known)
-            axes[axis] = replace(axes[axis], **{k: _typed(f"axes.{axis}.{k}", v, float) for k, v in table.items()})
+        for axis, values in axes_table.items():
+            values = table(values, f"axes.{axis}")
+            no_unknown(values, {f.name for f in fields(AxisConfig)}, f"axes.{axis}")
+            axes[axis] = replace(axes[axis], **{k: _typed(f"axes.{axis}.{k}", v, float) for k, v in values.items()})
         return cls(**kwargs, initial_position_m=position, axes=axes)
 
 
 def load_config(path: str | Path | None = None) -> CraneConfig:
     """The packaged ``crane.toml``, overridden key by key by the file at ``path`` if given."""
-    base = tomllib.loads((files("rcbench.emulators") / CONFIG_RESOURCE).read_text(encoding="utf-8"))
+    base = loads_toml((files("rcbench.emulators") / CONFIG_RESOURCE).read_text(encoding="utf-8"), CONFIG_RESOURCE)
     config = CraneConfig.from_mapping(base, CONFIG_RESOURCE)
     if path is None:
         return config
     path = Path(path)
-    try:
-        override = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    override = read_toml(path)
     return CraneConfig.from_mapping(_deep_merge(config.to_mapping(), override), str(path))
 
 
@@ -295,16 +290,7 @@ def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def _table(data: dict[str, Any], key: str) -> dict[str, Any]:
-    value = data.get(key, {})
-    if not isinstance(value, dict):
-        raise ValueError(f"{key} must be a table")
-    return value
-
-
-def _no_unknown(prefix: str, table: dict[str, Any], known: set[str]) -> None:
-    unknown = sorted(set(table) - known)
-    if unknown:
-        raise ValueError(f"unknown key(s) {[prefix + k for k in unknown]}; known: {sorted(known)}")
+    return table(data.get(key, {}), key)
 
 
 def _typed(key: str, value: Any, expected: type) -> Any:

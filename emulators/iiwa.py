@@ -54,7 +54,6 @@ import math
 import socket
 import sys
 import time
-import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -62,6 +61,7 @@ from typing import Any
 import numpy as np
 
 from rcbench.controllers import kinematics as kin
+from rcbench.tomlfile import ConfigError, no_unknown, read_toml
 from rcbench.emulators.base import Emulator
 from rcbench.emulators.faults import FaultSettings, ForceFaults, WireFaults, add_fault_arguments, faults_from_args
 from rcbench.protocols.timestamps import enable_kernel_timestamps, recvfrom_stamped
@@ -208,10 +208,10 @@ class IiwaConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "config") -> "IiwaConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"{source}: unknown iiwa key(s) {unknown}; known: {sorted(known)}")
+        try:
+            no_unknown(data, {f.name for f in fields(cls)}, "")
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: {exc}") from None
         values = dict(data)
         if "faults" in values:
             if not isinstance(values["faults"], dict):
@@ -224,18 +224,13 @@ class IiwaConfig:
             values["joint_torque_bias_Nm"] = tuple(values["joint_torque_bias_Nm"])
         try:
             return cls(**values)
-        except ValueError as exc:
-            raise ValueError(f"{source}: {exc}") from None
+        except (ValueError, TypeError, OverflowError) as exc:     # (OverflowError: a 400-digit integer)
+            raise ConfigError(f"{source}: {exc}") from None
 
     @classmethod
     def from_toml(cls, path: str | Path = DEFAULT_CONFIG_PATH) -> "IiwaConfig":
         path = Path(path)
-        with path.open("rb") as fh:
-            try:
-                data = tomllib.load(fh)
-            except tomllib.TOMLDecodeError as exc:
-                raise ValueError(f"{path}: {exc}") from None
-        return cls.from_dict(data, str(path))
+        return cls.from_dict(read_toml(path), str(path))
 
 
 # --- servo dynamics (pure, unit-testable) -----------------------------------------------------------

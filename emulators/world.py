@@ -39,7 +39,6 @@ import argparse
 import logging
 import math
 import sys
-import tomllib
 from collections import deque
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -50,6 +49,7 @@ import numpy as np
 from rcbench.controllers import kinematics as kin
 from rcbench.controllers.plant import CONTACT_MODES, DynamicPendulum, PendulumParams
 from rcbench.emulators.base import Emulator, clip, decode_json_object
+from rcbench.tomlfile import ConfigError, no_unknown, read_toml, table
 from rcbench.emulators.faults import FaultSettings, add_fault_arguments, faults_from_args
 from rcbench.protocols.backplane import (
     ARM_SETPOINT, CONTACT_FORCE, DEFAULT_BASE_PORT, DEFAULT_BENCH, DRIVE_SETPOINT, EE_POSITION, PLANT_TRUTH,
@@ -109,30 +109,22 @@ class PlantConfig:
 
     @classmethod
     def from_toml(cls, path: str | Path = DEFAULT_CONFIG_PATH) -> "PlantConfig":
-        """Load plant.toml; an unknown table or key, or a bad value, is a ValueError naming it."""
+        """Load plant.toml; an unknown table or key, or a bad value, is a ConfigError naming it."""
         path = Path(path)
-        with path.open("rb") as fh:           # FileNotFoundError names the path
-            try:
-                doc = tomllib.load(fh)
-            except tomllib.TOMLDecodeError as exc:
-                raise ValueError(f"{path}: {exc}") from None
+        doc = read_toml(path)                 # FileNotFoundError names the path
         tables = {"pendulum": PendulumParams, "emulator": PlantEmulatorSettings}
-        unknown = sorted(set(doc) - set(tables))
-        if unknown:
-            raise ValueError(f"{path}: unknown table(s) {unknown}; known: {sorted(tables)}")
         built: dict[str, Any] = {}
-        for table, kind in tables.items():
-            values = doc.get(table, {})
-            if not isinstance(values, dict):
-                raise ValueError(f"{path}: [{table}] must be a table")
-            known = {f.name for f in fields(kind)}
-            bad = sorted(set(values) - known)
-            if bad:
-                raise ValueError(f"{path}: [{table}] unknown key(s) {bad}; known: {sorted(known)}")
-            try:
-                built[table] = kind(**values)
-            except (ValueError, TypeError) as exc:
-                raise ValueError(f"{path}: [{table}] {exc}") from None
+        try:
+            no_unknown(doc, tables, "")
+            for name, kind in tables.items():
+                values = table(doc.get(name, {}), name)
+                no_unknown(values, {f.name for f in fields(kind)}, name)
+                try:
+                    built[name] = kind(**values)
+                except (ValueError, TypeError, OverflowError) as exc:   # (OverflowError: a 400-digit integer)
+                    raise ConfigError(f"[{name}] {exc}") from None
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
         return cls(**built)
 
 

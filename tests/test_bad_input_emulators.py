@@ -604,3 +604,32 @@ def test_crane_client_bad_frames_never_update_the_latest_status_or_position(clos
     assert (counters["rx_crc"], counters["rx_stale"]) == (expected["crc"], expected["stale"])
     assert counters["rx_status"] == 200 and counters["rx_position"] == 400
     assert expected["crc"] >= 600 and expected["stale"] >= 200
+
+
+# --- the emulators' configuration files (one loader: rcbench.tomlfile) ------------------------------------
+
+_HUGE = "9" * 400
+
+
+@pytest.mark.parametrize("emulator, text, expected", [
+    ("iiwa", f"servo_tau_s = {_HUGE}\n", "int too large"),
+    ("iiwa", "a = " + "[" * 2000 + "]" * 2000 + "\n", "not valid TOML: nested too deeply"),
+    ("iiwa", "servo_tau = 0.01\n", "servo_tau: unknown key"),
+    ("plant", f"[emulator]\ntick_s = {_HUGE}\n", "[emulator] int too large"),
+    ("plant", "a = " + "[" * 2000 + "]" * 2000 + "\n", "not valid TOML: nested too deeply"),
+    ("plant", "[emulator]\ntick = 0.001\n", "emulator.tick: unknown key"),
+    ("crane", f"[plc]\nboot_s = {_HUGE}\n", "int too large"),
+    ("crane", "a = " + "[" * 2000 + "]" * 2000 + "\n", "not valid TOML: nested too deeply"),
+    ("crane", "[plc]\nwatchdog_s = 0.03\n", "plc.watchdog_s: unknown key"),
+    ("crane", "[axes]\ntrolley = 3\n", "axes.trolley: expected a table"),
+    ("crane", b"\xff\xfe not text", "not UTF-8"),
+])
+def test_an_emulator_config_file_that_cannot_be_used_is_one_error_line_and_exit_2(tmp_path, emulator, text, expected):
+    path = tmp_path / f"{emulator}.toml"
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    proc = subprocess.run([sys.executable, "-m", f"rcbench.emulators.{emulator}", "--config", str(path),
+                           "--bench", "fuzz-config", "--base-port", "17940"],
+                          capture_output=True, text=True, timeout=60)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
+    assert expected in lines[0] and str(path) in lines[0], lines[0]

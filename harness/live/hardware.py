@@ -32,8 +32,8 @@ from typing import Any
 
 from rcbench.controllers import kinematics as kin
 from rcbench.harness.live.crane_client import EMULATOR_AXIS_MAPPING, AxisMapping, interface_problems
-from rcbench.harness.verdict.suite import (SuiteError, _int, _loads, _no_unknown, _number, _read_text, _string,
-                                   _table)
+from rcbench.harness.verdict.suite import SuiteError
+from rcbench.tomlfile import integer, loads_toml, no_unknown, number, read_text, string, table
 from rcbench.protocols import crane as crane_proto
 from rcbench.protocols.canbus import check_bus_options, parse_channel_spec
 
@@ -65,7 +65,7 @@ class BenchConfig:
 
 
 def _ip(t: dict, path: str) -> str:
-    value = _string(t, "ip", path)
+    value = string(t, "ip", path)
     try:
         ipaddress.ip_address(value)
     except ValueError:
@@ -74,16 +74,16 @@ def _ip(t: dict, path: str) -> str:
 
 
 def _port(t: dict, path: str) -> int:
-    value = _int(t, "port", path, minimum=1)
+    value = integer(t, "port", path, minimum=1)
     if value > 65535:
         raise SuiteError(f"{path}.port: expected 1..65535, got {value}")
     return value
 
 
 def _robot_keys(robot: dict) -> dict[str, Any]:
-    out: dict[str, Any] = {"robot_model": _string(robot, "model", "robot", default=None),
-                           "flange": _string(robot, "flange", "robot", default=None),
-                           "flange_offset_mm": _number(robot, "flange_offset_mm", "robot", default=None,
+    out: dict[str, Any] = {"robot_model": string(robot, "model", "robot", default=None),
+                           "flange": string(robot, "flange", "robot", default=None),
+                           "flange_offset_mm": number(robot, "flange_offset_mm", "robot", default=None,
                                                        nonnegative=True),
                            "tool": robot.get("tool")}
     try:
@@ -94,23 +94,23 @@ def _robot_keys(robot: dict) -> dict[str, Any]:
 
 
 def _crane_keys(crane: dict) -> dict[str, Any]:
-    channel = _string(crane, "channel", "crane")
+    channel = string(crane, "channel", "crane")
     try:
         spec = parse_channel_spec(channel)
     except ValueError as exc:
         raise SuiteError(f"crane.channel: {exc}") from None
     speeds: dict[str, float] = {}
     if "rated_speed_mps" in crane:
-        speeds_t = _table(crane["rated_speed_mps"], "crane.rated_speed_mps")
-        _no_unknown(speeds_t, set(crane_proto.AXES), "crane.rated_speed_mps")
-        speeds = {k: _number(speeds_t, k, "crane.rated_speed_mps", positive=True) for k in crane_proto.AXES}
-    bitrate = _int(crane, "bitrate", "crane", minimum=1) if "bitrate" in crane else None
-    options = dict(_table(crane.get("bus_options", {}), "crane.bus_options"))
+        speeds_t = table(crane["rated_speed_mps"], "crane.rated_speed_mps")
+        no_unknown(speeds_t, set(crane_proto.AXES), "crane.rated_speed_mps")
+        speeds = {k: number(speeds_t, k, "crane.rated_speed_mps", positive=True) for k in crane_proto.AXES}
+    bitrate = integer(crane, "bitrate", "crane", minimum=1) if "bitrate" in crane else None
+    options = dict(table(crane.get("bus_options", {}), "crane.bus_options"))
     try:
         check_bus_options(spec, bitrate, options)
     except ValueError as exc:
         raise SuiteError(f"crane: {exc}") from None
-    axis = _string(crane, "robot_x_axis", "crane", default=None)
+    axis = string(crane, "robot_x_axis", "crane", default=None)
     sign = crane.get("robot_x_sign")
     if sign is not None and (isinstance(sign, bool) or sign not in (1, -1)):
         raise SuiteError(f"crane.robot_x_sign: expected +1 or -1, got {sign!r}")
@@ -125,14 +125,14 @@ def load_bench(path: str | Path) -> BenchConfig:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"bench file {'is not a file' if p.exists() else 'not found'}: {p}")
-    data = _loads(_read_text(p), str(p))
-    _no_unknown(data, {"robot", "pc", "crane"}, "")
-    robot = _table(data.get("robot", {}), "robot")
-    pc = _table(data.get("pc", {}), "pc")
-    crane = _table(data.get("crane", {}), "crane")
-    _no_unknown(robot, {"ip", "port", "model", "flange", "flange_offset_mm", "tool"}, "robot")
-    _no_unknown(pc, {"ip", "port"}, "pc")
-    _no_unknown(crane, {"channel", "bitrate", "bus_options", "rated_speed_mps", "robot_x_axis", "robot_x_sign"},
+    data = loads_toml(read_text(p), str(p))
+    no_unknown(data, {"robot", "pc", "crane"}, "")
+    robot = table(data.get("robot", {}), "robot")
+    pc = table(data.get("pc", {}), "pc")
+    crane = table(data.get("crane", {}), "crane")
+    no_unknown(robot, {"ip", "port", "model", "flange", "flange_offset_mm", "tool"}, "robot")
+    no_unknown(pc, {"ip", "port"}, "pc")
+    no_unknown(crane, {"channel", "bitrate", "bus_options", "rated_speed_mps", "robot_x_axis", "robot_x_sign"},
                 "crane")
     return BenchConfig(_ip(robot, "robot"), _port(robot, "robot"), _ip(pc, "pc"), _port(pc, "pc"),
                        **_crane_keys(crane), **_robot_keys(robot), source=str(p))

@@ -12,7 +12,6 @@ Errors are :class:`SuiteError` (a ``ValueError``) naming the key path and the pr
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import asdict, dataclass, field
 from enum import Enum
 from importlib import resources
@@ -22,13 +21,13 @@ from typing import Any
 from rcbench.controllers.admittance import AdmittanceParams
 from rcbench.controllers.simulation import SchemeParams
 from rcbench.controllers.trajectory import Trapezoid
-from rcbench.controllers.validate import is_finite
+from rcbench.tomlfile import ConfigError, integer, loads_toml, no_unknown, number, read_text, string, table
 
 SHIPPED_SUITE = "paper_experiment.toml"
 
 
-class SuiteError(ValueError):
-    """A suite or bench file that cannot be used; the message names the key and the problem."""
+#: A suite or bench file that cannot be used; the message names the key and the problem.
+SuiteError = ConfigError
 
 
 class CriterionKind(str, Enum):
@@ -167,164 +166,95 @@ class Suite:
 
 # --- validation helpers ------------------------------------------------------------------------------
 
-def _loads(text: str, origin: str) -> dict:
-    """``tomllib.loads`` with every failure a SuiteError naming the file."""
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SuiteError(f"{origin}: not valid TOML: {exc}") from None
-    except RecursionError:
-        raise SuiteError(f"{origin}: not valid TOML: nested too deeply") from None
-
-
-def _read_text(path: Path) -> str:
-    try:
-        return path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise SuiteError(f"{path}: not UTF-8 text: {exc}") from None
-
-
-def _table(data: Any, path: str) -> dict:
-    if not isinstance(data, dict):
-        raise SuiteError(f"{path}: expected a table, got {data!r}")
-    return data
-
-
-def _no_unknown(data: dict, allowed: set[str] | dict, path: str) -> None:
-    unknown = sorted(set(data) - set(allowed))
-    if unknown:
-        where = f"{path}." if path else ""
-        raise SuiteError(f"{where}{unknown[0]}: unknown key (allowed: {', '.join(sorted(allowed))})")
-
-
-def _number(data: dict, key: str, path: str, *, default: Any = ..., positive: bool = False,
-            nonnegative: bool = False) -> float:
-    full = f"{path}.{key}" if path else key
-    if key not in data:
-        if default is ...:
-            raise SuiteError(f"{full}: missing")
-        return default
-    value = data[key]
-    cond = " > 0" if positive else " >= 0" if nonnegative else ""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not is_finite(value) \
-            or (positive and value <= 0) or (nonnegative and value < 0):
-        raise SuiteError(f"{full}: expected a number{cond}, got {value!r}")
-    return float(value)
-
-
-def _int(data: dict, key: str, path: str, *, minimum: int = 1, default: Any = ...) -> int:
-    full = f"{path}.{key}" if path else key
-    if key not in data:
-        if default is ...:
-            raise SuiteError(f"{full}: missing")
-        return default
-    value = data[key]
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise SuiteError(f"{full}: expected an integer >= {minimum}, got {value!r}")
-    return value
-
-
-def _string(data: dict, key: str, path: str, *, default: Any = ...) -> str:
-    full = f"{path}.{key}" if path else key
-    if key not in data:
-        if default is ...:
-            raise SuiteError(f"{full}: missing")
-        return default
-    value = data[key]
-    if not isinstance(value, str) or (default is ... and not value.strip()):
-        raise SuiteError(f"{full}: expected a non-empty string, got {value!r}")
-    return value
-
-
 def _admittance(data: Any, path: str) -> AdmittanceParams:
-    t = _table(data, path)
-    _no_unknown(t, {"M", "B", "K"}, path)
-    return AdmittanceParams(_number(t, "M", path, positive=True), _number(t, "B", path, nonnegative=True),
-                            _number(t, "K", path, positive=True))
+    t = table(data, path)
+    no_unknown(t, {"M", "B", "K"}, path)
+    return AdmittanceParams(number(t, "M", path, positive=True), number(t, "B", path, nonnegative=True),
+                            number(t, "K", path, positive=True))
 
 
 def _limit(data: Any, path: str) -> Limit:
-    t = _table(data, path)
-    _no_unknown(t, {"max", "min", "source"}, path)
-    lo = _number(t, "min", path, default=None, nonnegative=True)
-    hi = _number(t, "max", path, default=None, nonnegative=True)
+    t = table(data, path)
+    no_unknown(t, {"max", "min", "source"}, path)
+    lo = number(t, "min", path, default=None, nonnegative=True)
+    hi = number(t, "max", path, default=None, nonnegative=True)
     if lo is None and hi is None:
         raise SuiteError(f"{path}: needs max or min")
     if lo is not None and hi is not None and lo > hi:
         raise SuiteError(f"{path}: min ({lo:g}) > max ({hi:g})")
-    return Limit(max=hi, min=lo, source=_string(t, "source", path))
+    return Limit(max=hi, min=lo, source=string(t, "source", path))
 
 
 def _criteria(data: Any, path: str) -> dict[str, Limit]:
-    t = _table(data, path)
-    _no_unknown(t, CRITERIA, path)
+    t = table(data, path)
+    no_unknown(t, CRITERIA, path)
     return {name: _limit(value, f"{path}.{name}") for name, value in t.items()}
 
 
 def _trial(data: Any, path: str, defaults: dict[str, Limit]) -> TrialSpec:
-    t = _table(data, path)
+    t = table(data, path)
     keys = {"name", "description", "v_peak_mps", "rest_s", "ramp_up_s", "cruise_s", "ramp_down_s",
             "duration_s", "criteria"}
-    _no_unknown(t, keys, path)
-    v_peak = _number(t, "v_peak_mps", path, positive=True)
-    parts = {k: _number(t, k, path, nonnegative=True) for k in ("rest_s", "ramp_up_s", "cruise_s", "ramp_down_s")}
-    duration = _number(t, "duration_s", path, positive=True)
+    no_unknown(t, keys, path)
+    v_peak = number(t, "v_peak_mps", path, positive=True)
+    parts = {k: number(t, k, path, nonnegative=True) for k in ("rest_s", "ramp_up_s", "cruise_s", "ramp_down_s")}
+    duration = number(t, "duration_s", path, positive=True)
     try:
         trapezoid = Trapezoid(v_peak, duration_s=duration, **parts)
     except ValueError as exc:
         raise SuiteError(f"{path}: {exc}") from None
     criteria = dict(defaults)
     criteria.update(_criteria(t.get("criteria", {}), f"{path}.criteria"))
-    return TrialSpec(_string(t, "name", path), _string(t, "description", path, default=""), trapezoid, criteria)
+    return TrialSpec(string(t, "name", path), string(t, "description", path, default=""), trapezoid, criteria)
 
 
 def parse_suite(text: str, origin: str = "<suite>") -> Suite:
     """Parse and validate a suite TOML document."""
-    data = _loads(text, origin)
+    data = loads_toml(text, origin)
     top = {"name", "description", "period_s", "crane_command_period_s", "robot_command_period_s", "start_x_m",
            "robot", "crane", "environment", "design", "supervisor", "analysis", "criteria", "trial"}
-    _no_unknown(data, top, "")
-    env_t = _table(data.get("environment"), "environment") if "environment" in data else None
+    no_unknown(data, top, "")
+    env_t = table(data.get("environment"), "environment") if "environment" in data else None
     if env_t is None:
         raise SuiteError("environment: missing")
-    _no_unknown(env_t, {"mass_kg", "rope_m", "K_e"}, "environment")
-    env = Environment(_number(env_t, "mass_kg", "environment", positive=True),
-                      _number(env_t, "rope_m", "environment", positive=True),
-                      _number(env_t, "K_e", "environment", positive=True))
-    design = _table(data.get("design", {}), "design")
-    _no_unknown(design, {"tau_r_s", "tau_c_s"}, "design")
-    sup_t = _table(data.get("supervisor"), "supervisor") if "supervisor" in data else None
+    no_unknown(env_t, {"mass_kg", "rope_m", "K_e"}, "environment")
+    env = Environment(number(env_t, "mass_kg", "environment", positive=True),
+                      number(env_t, "rope_m", "environment", positive=True),
+                      number(env_t, "K_e", "environment", positive=True))
+    design = table(data.get("design", {}), "design")
+    no_unknown(design, {"tau_r_s", "tau_c_s"}, "design")
+    sup_t = table(data.get("supervisor"), "supervisor") if "supervisor" in data else None
     if sup_t is None:
         raise SuiteError("supervisor: missing")
     sup_keys = {"max_force_N", "max_robot_speed_mps", "max_crane_speed_mps", "x_min_m", "x_max_m",
                 "state_timeout_periods", "crane_status_timeout_s", "settle_s"}
-    _no_unknown(sup_t, sup_keys, "supervisor")
+    no_unknown(sup_t, sup_keys, "supervisor")
     supervisor = SupervisorLimits(
-        max_force_N=_number(sup_t, "max_force_N", "supervisor", positive=True),
-        max_robot_speed_mps=_number(sup_t, "max_robot_speed_mps", "supervisor", positive=True),
-        max_crane_speed_mps=_number(sup_t, "max_crane_speed_mps", "supervisor", positive=True),
-        x_min_m=_number(sup_t, "x_min_m", "supervisor"),
-        x_max_m=_number(sup_t, "x_max_m", "supervisor"),
-        state_timeout_periods=_int(sup_t, "state_timeout_periods", "supervisor"),
-        crane_status_timeout_s=_number(sup_t, "crane_status_timeout_s", "supervisor", positive=True),
-        settle_s=_number(sup_t, "settle_s", "supervisor", nonnegative=True),
+        max_force_N=number(sup_t, "max_force_N", "supervisor", positive=True),
+        max_robot_speed_mps=number(sup_t, "max_robot_speed_mps", "supervisor", positive=True),
+        max_crane_speed_mps=number(sup_t, "max_crane_speed_mps", "supervisor", positive=True),
+        x_min_m=number(sup_t, "x_min_m", "supervisor"),
+        x_max_m=number(sup_t, "x_max_m", "supervisor"),
+        state_timeout_periods=integer(sup_t, "state_timeout_periods", "supervisor"),
+        crane_status_timeout_s=number(sup_t, "crane_status_timeout_s", "supervisor", positive=True),
+        settle_s=number(sup_t, "settle_s", "supervisor", nonnegative=True),
     )
     if supervisor.x_min_m >= supervisor.x_max_m:
         raise SuiteError(f"supervisor.x_min_m: must be < x_max_m ({supervisor.x_min_m:g} >= {supervisor.x_max_m:g})")
-    an_t = _table(data.get("analysis", {}), "analysis")
-    _no_unknown(an_t, {"contact_threshold_N", "contact_speed_fraction", "contact_gate_factor",
+    an_t = table(data.get("analysis", {}), "analysis")
+    no_unknown(an_t, {"contact_threshold_N", "contact_speed_fraction", "contact_gate_factor",
                        "contact_min_duration_s", "sway_window_s", "latency_match_window_s",
                        "min_samples", "witness_window_s"}, "analysis")
     d = AnalysisSettings()
     analysis = AnalysisSettings(
-        _number(an_t, "contact_threshold_N", "analysis", default=d.contact_threshold_N, positive=True),
-        _number(an_t, "contact_speed_fraction", "analysis", default=d.contact_speed_fraction, positive=True),
-        _number(an_t, "contact_gate_factor", "analysis", default=d.contact_gate_factor, positive=True),
-        _number(an_t, "contact_min_duration_s", "analysis", default=d.contact_min_duration_s, positive=True),
-        _number(an_t, "sway_window_s", "analysis", default=d.sway_window_s, positive=True),
-        _number(an_t, "latency_match_window_s", "analysis", default=d.latency_match_window_s, positive=True),
-        _int(an_t, "min_samples", "analysis", default=d.min_samples),
-        _number(an_t, "witness_window_s", "analysis", default=d.witness_window_s, positive=True),
+        number(an_t, "contact_threshold_N", "analysis", default=d.contact_threshold_N, positive=True),
+        number(an_t, "contact_speed_fraction", "analysis", default=d.contact_speed_fraction, positive=True),
+        number(an_t, "contact_gate_factor", "analysis", default=d.contact_gate_factor, positive=True),
+        number(an_t, "contact_min_duration_s", "analysis", default=d.contact_min_duration_s, positive=True),
+        number(an_t, "sway_window_s", "analysis", default=d.sway_window_s, positive=True),
+        number(an_t, "latency_match_window_s", "analysis", default=d.latency_match_window_s, positive=True),
+        integer(an_t, "min_samples", "analysis", default=d.min_samples),
+        number(an_t, "witness_window_s", "analysis", default=d.witness_window_s, positive=True),
     )
     defaults = _criteria(data.get("criteria", {}), "criteria")
     trials_raw = data.get("trial")
@@ -334,21 +264,21 @@ def parse_suite(text: str, origin: str = "<suite>") -> Suite:
     names = [t.name for t in trials]
     if len(set(names)) != len(names):
         raise SuiteError(f"trial: names must be unique, got {names}")
-    start_x = _number(data, "start_x_m", "")
+    start_x = number(data, "start_x_m", "")
     if not (supervisor.x_min_m <= start_x <= supervisor.x_max_m):
         raise SuiteError(f"start_x_m: {start_x:g} outside the supervisor's travel window "
                          f"[{supervisor.x_min_m:g}, {supervisor.x_max_m:g}]")
     try:
         return Suite(
-            name=_string(data, "name", ""), description=_string(data, "description", "", default=""),
-            period_s=_number(data, "period_s", "", default=0.004, positive=True),
+            name=string(data, "name", ""), description=string(data, "description", "", default=""),
+            period_s=number(data, "period_s", "", default=0.004, positive=True),
             robot=_admittance(data.get("robot"), "robot") if "robot" in data else _missing("robot"),
             crane=_admittance(data.get("crane"), "crane") if "crane" in data else _missing("crane"),
             environment=env,
-            tau_r_s=_number(design, "tau_r_s", "design", default=0.02, positive=True),
-            tau_c_s=_number(design, "tau_c_s", "design", default=0.1, positive=True),
-            crane_command_period_s=_number(data, "crane_command_period_s", "", default=0.010, positive=True),
-            robot_command_period_s=_number(data, "robot_command_period_s", "", default=0.004, positive=True),
+            tau_r_s=number(design, "tau_r_s", "design", default=0.02, positive=True),
+            tau_c_s=number(design, "tau_c_s", "design", default=0.1, positive=True),
+            crane_command_period_s=number(data, "crane_command_period_s", "", default=0.010, positive=True),
+            robot_command_period_s=number(data, "robot_command_period_s", "", default=0.004, positive=True),
             start_x_m=start_x, supervisor=supervisor, analysis=analysis, trials=trials, source_text=text,
         )
     except SuiteError:
@@ -369,7 +299,7 @@ def load_suite(path: str | Path | None = None) -> Suite:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"suite file {'is not a file' if p.exists() else 'not found'}: {p}")
-    return parse_suite(_read_text(p), str(p))
+    return parse_suite(read_text(p), str(p))
 
 
 # --- real-hardware bench file ------------------------------------------------------------------------

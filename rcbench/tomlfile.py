@@ -1,0 +1,104 @@
+"""Configuration files: one strict TOML loader and the typed-section checks every file's reader uses.
+
+The suite, the bench file and the three emulators' files are read with :func:`read_toml` (or
+:func:`loads_toml`) and checked table by table with :func:`table`, :func:`no_unknown`, :func:`number`,
+:func:`integer` and :func:`string`.  Every failure is one :class:`ConfigError` line that names the file or
+the key (``supervisor.settle_time: unknown key (allowed: ...)``): not UTF-8, not TOML, nested too deeply,
+a wrong type, a 400-digit integer -- never a traceback.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from rcbench.controllers.validate import is_finite
+
+
+class ConfigError(ValueError):
+    """A configuration file that cannot be used; the message names the file or key and the problem."""
+
+
+def loads_toml(text: str, origin: str) -> dict:
+    """``tomllib.loads`` with every failure a ConfigError naming ``origin``."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{origin}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{origin}: not valid TOML: nested too deeply") from None
+
+
+def read_text(path: str | Path) -> str:
+    """The file's UTF-8 text (``FileNotFoundError`` names the path)."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text: {exc}") from None
+
+
+def read_toml(path: str | Path) -> dict:
+    return loads_toml(read_text(path), str(path))
+
+
+def _full(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def table(data: Any, path: str) -> dict:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a table, got {data!r}")
+    return data
+
+
+def no_unknown(data: dict, allowed: set[str] | dict, path: str) -> None:
+    unknown = sorted(set(data) - set(allowed))
+    if unknown:
+        raise ConfigError(f"{_full(path, unknown[0])}: unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def number(data: dict, key: str, path: str, *, default: Any = ..., positive: bool = False,
+           nonnegative: bool = False) -> float:
+    full = _full(path, key)
+    if key not in data:
+        if default is ...:
+            raise ConfigError(f"{full}: missing")
+        return default
+    value = data[key]
+    cond = " > 0" if positive else " >= 0" if nonnegative else ""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not is_finite(value) \
+            or (positive and value <= 0) or (nonnegative and value < 0):
+        raise ConfigError(f"{full}: expected a number{cond}, got {value!r}")
+    return float(value)
+
+
+def integer(data: dict, key: str, path: str, *, minimum: int = 1, default: Any = ...) -> int:
+    full = _full(path, key)
+    if key not in data:
+        if default is ...:
+            raise ConfigError(f"{full}: missing")
+        return default
+    value = data[key]
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ConfigError(f"{full}: expected an integer >= {minimum}, got {_short(value)}")
+    return value
+
+
+def string(data: dict, key: str, path: str, *, default: Any = ...) -> str:
+    full = _full(path, key)
+    if key not in data:
+        if default is ...:
+            raise ConfigError(f"{full}: missing")
+        return default
+    value = data[key]
+    if not isinstance(value, str) or (default is ... and not value.strip()):
+        raise ConfigError(f"{full}: expected a non-empty string, got {_short(value)}")
+    return value
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    """``repr`` cut to a line (a 400-digit integer or a long string quoted back whole helps no one)."""
+    text = repr(value) if not isinstance(value, int) or abs(value) < 10 ** 30 else f"an integer of {len(str(abs(value)))} digits"
+    return text if len(text) <= limit else text[:limit] + "..."
