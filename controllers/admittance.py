@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 
 from rcbench.controllers.discretization import LinearBlock
-from rcbench.controllers.validate import check_finite, check_nonnegative, check_positive
+from rcbench.validate import check_finite, check_nonnegative, check_positive
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@ velocity v_xd is sent to the robot and to the crane, with no admittance and no f
 
 from __future__ import annotations
 
-from rcbench.controllers.validate import check_finite
+from rcbench.validate import check_finite
 
 
 class VelocityControlBaseline:

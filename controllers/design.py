@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rcbench.controllers.admittance import AdmittanceParams
-from rcbench.controllers.validate import check_positive
+from rcbench.validate import check_positive
 
 FORMS = ("printed", "derived")
 IMAG_TOL = 1e-6   # roots with |Im| below this (relative to their magnitude) count as real

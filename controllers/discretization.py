@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rcbench.controllers.validate import check_positive
+from rcbench.validate import check_positive
 
 METHODS = ("euler", "tustin")
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from rcbench.controllers.validate import check_positive
+from rcbench.validate import check_positive
 
 
 @dataclass

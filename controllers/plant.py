@@ -40,7 +40,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from rcbench.controllers.validate import check_finite, check_nonnegative, check_positive
+from rcbench.validate import check_finite, check_nonnegative, check_positive
 
 G_MPS2 = 9.81
 CONTACT_MODES = ("push", "grip")

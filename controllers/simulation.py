@@ -17,7 +17,7 @@ import numpy as np
 from rcbench.controllers.admittance import AdmittanceParams, CraneAdmittance, RobotAdmittance
 from rcbench.controllers.baseline import VelocityControlBaseline
 from rcbench.controllers.discretization import LinearBlock
-from rcbench.controllers.validate import check_positive
+from rcbench.validate import check_positive
 from rcbench.controllers.trajectory import Trapezoid
 
 

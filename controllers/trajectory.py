@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rcbench.controllers.validate import check_finite, check_nonnegative, check_positive
+from rcbench.validate import check_finite, check_nonnegative, check_positive
 
 
 @dataclass(frozen=True)

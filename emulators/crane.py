@@ -60,7 +60,7 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
-from rcbench.controllers.validate import check_finite, check_positive
+from rcbench.validate import check_finite, check_positive
 from rcbench.tomlfile import ConfigError, loads_toml, no_unknown, read_toml, table
 from rcbench.emulators.base import Emulator
 from rcbench.emulators.faults import FaultSettings, WireFaults, add_fault_arguments, faults_from_args
@@ -69,6 +69,7 @@ from rcbench.protocols.backplane import (DEFAULT_BASE_PORT, DEFAULT_BENCH, DRIVE
                                          WIRE_EVENT, WORLD_MEASUREMENT, BackplaneConfig, payload_digest,
                                          split_world_measurement)
 from rcbench.protocols.canbus import DEFAULT_CHANNEL_SPEC, SPEC_HELP, open_bus, parse_channel_spec
+from rcbench.protocols.timestamps import realtime_offset_ns, realtime_to_monotonic_ns
 from rcbench.protocols.crane import (AXES, CraneCommand, CraneFrameError, CranePosition, CraneState, CraneStatus,
                                      FaultBits, LimitBits, WireVerdict)
 
@@ -599,7 +600,7 @@ class CraneEmulator(Emulator):
         import can
 
         # CLOCK_REALTIME (the kernel's receive stamp) -> CLOCK_MONOTONIC offset, once per drain.
-        realtime_offset_ns = time.time_ns() - time.monotonic_ns()
+        offset_ns = realtime_offset_ns()
         delayed = bool(self.faults.delay_s or self.faults.jitter_s)
         drained = False
         for _ in range(MAX_RX_PER_TICK):
@@ -614,7 +615,7 @@ class CraneEmulator(Emulator):
             if not msg.is_extended_id and msg.arbitration_id in proto.PLC_TX_IDS:
                 self.counters["rx_echoes"] += 1        # our own frames, echoed by udp_multicast
                 continue
-            stamp = _monotonic_stamp(msg.timestamp, realtime_offset_ns, now_ns)
+            stamp = _monotonic_stamp(msg.timestamp, offset_ns, now_ns)
             self._rx_faults.submit(stamp, (stamp, msg), self.faults)
         deliver_ns = max(now_ns, time.monotonic_ns())
         for stamp, msg in self._rx_faults.due(deliver_ns):
@@ -893,12 +894,12 @@ class CraneEmulator(Emulator):
             *(d[a].cmd_mps for a in AXES), *(d[a].v_mps for a in AXES), *x))
 
 
-def _monotonic_stamp(timestamp_s: float, realtime_offset_ns: int, now_ns: int) -> int:
+def _monotonic_stamp(timestamp_s: float, offset_ns: int, now_ns: int) -> int:
     """A bus receive timestamp (CLOCK_REALTIME seconds) as monotonic ns, or ``now_ns`` (the tick's
-    time) when the bus gave none plausible (not within the last second; "now" is the later of the
-    tick's time and the clock, so a synthetic clock ahead of the real one works too)."""
-    stamp = int(timestamp_s * 1e9) - realtime_offset_ns
-    return stamp if 0 <= max(now_ns, time.monotonic_ns()) - stamp < 1_000_000_000 else now_ns
+    time) when the bus gave none plausible; "now" is the later of the tick's time and the clock, so a
+    synthetic clock ahead of the real one works too."""
+    return realtime_to_monotonic_ns(int(timestamp_s * 1e9), max(now_ns, time.monotonic_ns()), offset_ns,
+                                    fallback_ns=now_ns)
 
 
 def _next_deadline(deadline_ns: int, now_ns: int, period_s: float) -> int:

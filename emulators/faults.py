@@ -23,7 +23,7 @@ import random
 from dataclasses import dataclass, fields, replace
 from typing import Any, Generic, Iterator, TypeVar
 
-from rcbench.controllers.validate import is_finite
+from rcbench.validate import is_finite
 
 T = TypeVar("T")
 

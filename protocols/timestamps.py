@@ -30,13 +30,20 @@ def enable_kernel_timestamps(sock: socket.socket) -> bool:
         return False
 
 
-def realtime_to_monotonic_ns(realtime_ns: int, now_monotonic_ns: int | None = None) -> int:
-    """A CLOCK_REALTIME stamp as CLOCK_MONOTONIC; implausible results (clock step) fall back to now."""
+def realtime_offset_ns() -> int:
+    """CLOCK_REALTIME - CLOCK_MONOTONIC now (sample it once per drain of a socket or bus)."""
+    return time.time_ns() - time.monotonic_ns()
+
+
+def realtime_to_monotonic_ns(realtime_ns: int, now_monotonic_ns: int | None = None, offset_ns: int | None = None,
+                             fallback_ns: int | None = None) -> int:
+    """A CLOCK_REALTIME stamp (a kernel's, a CAN driver's) as CLOCK_MONOTONIC, with ``offset_ns`` from
+    :func:`realtime_offset_ns` (sampled now if not given).  A result not within the second before
+    ``now_monotonic_ns`` (a clock step, a bus that stamps nothing) is ``fallback_ns`` (default: now)."""
     now_mono = time.monotonic_ns() if now_monotonic_ns is None else now_monotonic_ns
-    offset = time.time_ns() - time.monotonic_ns()
-    stamp = realtime_ns - offset
+    stamp = realtime_ns - (realtime_offset_ns() if offset_ns is None else offset_ns)
     if not 0 <= now_mono - stamp < 1_000_000_000:
-        return now_mono
+        return now_mono if fallback_ns is None else fallback_ns
     return stamp
 
 

@@ -13,7 +13,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from rcbench.controllers.validate import is_finite
+from rcbench.validate import is_finite
 
 
 class ConfigError(ValueError):

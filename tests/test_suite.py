@@ -98,7 +98,7 @@ def test_bench_file_rejects_bad_address(tmp_path):
     p = tmp_path / "b.toml"
     p.write_text('[robot]\nip = "robot.local"\nport = 30002\n[pc]\nip = "127.0.0.1"\nport = 30008\n'
                  '[crane]\nchannel = "vcan0"\nrated_speed_mps = { bridge = 1.0, trolley = 1.0, hoist = 0.1 }\n')
-    with pytest.raises(SuiteError, match="robot.ip: expected an IP address, got 'robot.local'"):
+    with pytest.raises(SuiteError, match="robot.ip: expected an IPv4 address, got 'robot.local'"):
         load_bench(p)
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from rcbench.controllers import design as d
 from rcbench.controllers.admittance import AdmittanceParams
-from rcbench.controllers.validate import check_nonnegative, check_positive
+from rcbench.validate import check_nonnegative, check_positive
 
 #: parameter flag (argparse dest) -> (what it is, as the errors name it; its check)
 PARAMETER_CHECKS = {

@@ -142,15 +142,11 @@ def _target(args) -> Target:
 def _checked(target: Target) -> Target:
     """``target`` if its addresses, ports and CAN channel spec are usable; else ``ValueError`` naming the
     flag, so a typo is reported before anything is started."""
-    import ipaddress
-
     from rcbench.protocols.canbus import parse_channel_spec
+    from rcbench.validate import check_ipv4
 
     for flag, ip in (("--robot-ip", target.robot_ip), ("--pc-ip", target.pc_ip)):
-        try:
-            ipaddress.ip_address(ip)
-        except ValueError:
-            raise ValueError(f"{flag}: not an IP address: {ip!r}") from None
+        check_ipv4(flag, ip)
     for flag, port in (("--command-port", target.robot_port), ("--state-port", target.pc_port)):
         if not 1 <= port <= 65535:
             raise ValueError(f"{flag}: a UDP port 1..65535, got {port}")

@@ -35,6 +35,7 @@ from typing import Any, Mapping
 from rcbench.protocols import crane as proto
 from rcbench.protocols.canbus import DEFAULT_CHANNEL_SPEC, open_bus
 from rcbench.protocols.crane import CraneFrameError, CranePosition, CraneStatus, FeedbackFrame, RatedSpeeds
+from rcbench.protocols.timestamps import realtime_offset_ns, realtime_to_monotonic_ns
 
 #: At most this many frames per poll (the rest stays queued for the next one).
 MAX_FRAMES_PER_POLL = 1000
@@ -192,7 +193,7 @@ class CraneClient:
         import can
 
         frames: list[ReceivedFrame] = []
-        realtime_offset_ns = time.time_ns() - time.monotonic_ns()
+        offset_ns = realtime_offset_ns()
         for _ in range(MAX_FRAMES_PER_POLL):
             try:
                 msg = self.bus.recv(timeout=0)
@@ -205,9 +206,7 @@ class CraneClient:
             if msg.arbitration_id == proto.COMMAND_ID and not msg.is_extended_id:
                 self.counters["rx_echoes"] += 1       # our own command (or another controller's)
                 continue
-            stamp = int(msg.timestamp * 1e9) - realtime_offset_ns
-            if not 0 <= t_ns - stamp < 1_000_000_000:
-                stamp = t_ns
+            stamp = realtime_to_monotonic_ns(int(msg.timestamp * 1e9), t_ns, offset_ns)
             frames.append(self._decode(t_ns, stamp, msg))
         return frames
 

@@ -24,7 +24,6 @@ the first failure) and what it would command.
 
 from __future__ import annotations
 
-import ipaddress
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +33,7 @@ from rcbench.controllers import kinematics as kin
 from rcbench.harness.live.crane_client import EMULATOR_AXIS_MAPPING, AxisMapping, interface_problems
 from rcbench.harness.verdict.suite import SuiteError
 from rcbench.tomlfile import integer, loads_toml, no_unknown, number, read_text, string, table
+from rcbench.validate import check_ipv4
 from rcbench.protocols import crane as crane_proto
 from rcbench.protocols.canbus import check_bus_options, parse_channel_spec
 
@@ -67,10 +67,9 @@ class BenchConfig:
 def _ip(t: dict, path: str) -> str:
     value = string(t, "ip", path)
     try:
-        ipaddress.ip_address(value)
-    except ValueError:
-        raise SuiteError(f"{path}.ip: expected an IP address, got {value!r}") from None
-    return value
+        return check_ipv4(f"{path}.ip", value)
+    except ValueError as exc:
+        raise SuiteError(str(exc)) from None
 
 
 def _port(t: dict, path: str) -> int:

@@ -19,7 +19,6 @@ Sunrise's flange frame) and refuses, naming the likely misconfiguration, when th
 
 from __future__ import annotations
 
-import ipaddress
 import math
 import socket
 import time
@@ -27,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rcbench.validate import check_ipv4
 from rcbench.controllers import kinematics as kin
 from rcbench.protocols.timestamps import enable_kernel_timestamps, recvfrom_stamped
 from rcbench.protocols.iiwa import (COMMAND_PORT, HOME_POSE, STATE_PORT, CartesianPose, IiwaDecodeError, IiwaState,
@@ -164,7 +164,7 @@ class IiwaClient:
                  kinematics: kin.Kinematics = kin.DEFAULT_KINEMATICS,
                  held_pose: CartesianPose = HOME_POSE) -> None:
         robot_ip, robot_port = robot
-        ipaddress.IPv4Address(robot_ip)   # raises ValueError for a non-address
+        check_ipv4("robot address", robot_ip)
         if not (1 <= int(robot_port) <= 65535):
             raise ValueError(f"robot command port {robot_port} out of range")
         if start_pose is not None and not start_pose.is_finite():

@@ -1,4 +1,4 @@
-"""The checks every layer makes on a number it is given: one place, one wording.
+"""The checks every layer makes on a value it is given: one place, one wording (numbers, addresses).
 
 ``check_*`` return the value as a ``float`` or raise ``ValueError`` naming it (``"<name> must be a finite
 number, got nan"``, ``"<name> must be > 0, got -1.0"``); :func:`is_finite` is ``math.isfinite`` that also
@@ -39,4 +39,17 @@ def check_nonnegative(name: str, value) -> float:
     value = check_finite(name, value)
     if value < 0:
         raise ValueError(f"{name} must be >= 0, got {value}")
+    return value
+
+
+def check_ipv4(name: str, value) -> str:
+    """``value`` if it is an IPv4 address: the robot's KLI network, the Sunrise application and the
+    bench's UDP sockets (``AF_INET``) speak IPv4 only, so an IPv6 address is refused here, once, for
+    every flag and file that names one."""
+    import ipaddress
+
+    try:
+        ipaddress.IPv4Address(value)
+    except (ValueError, TypeError):
+        raise ValueError(f"{name}: expected an IPv4 address, got {value!r}") from None
     return value
