@@ -1,7 +1,6 @@
 """Analysis of synthetic recordings with known metrics; truncated and non-MCAP files; the report."""
 
 import json
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np

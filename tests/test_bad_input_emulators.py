@@ -48,7 +48,6 @@ from rcbench.protocols import iiwa as iiwa_proto
 from rcbench.protocols.backplane import EE_POSITION, TROLLEY_POSITION, WIRE_EVENT, BackplaneConfig, open_session
 from rcbench.protocols.crane import CraneState, FaultBits, LimitBits, WireVerdict
 from rcbench.protocols.iiwa import HOME_POSE, CommandVerdict, IiwaState
-from rcbench.emulators.launcher import stop_processes
 
 GROUP = "239.74.163.2"
 HOME_P = np.array(HOME_POSE.position_m)
@@ -129,30 +128,6 @@ class Backplane:
         for sub in self._subs:
             sub.undeclare()
         self.session.close()
-
-
-@pytest.fixture
-def spawn():
-    """Start a subprocess; every one is terminated (SIGTERM, then SIGKILL) when the test ends."""
-    procs: list[subprocess.Popen] = []
-
-    def start(*argv: str) -> subprocess.Popen:
-        proc = subprocess.Popen([sys.executable, "-m", *argv], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                text=True)
-        procs.append(proc)
-        return proc
-
-    yield start
-    stop_processes(procs)
-
-
-@pytest.fixture
-def closing():
-    """Close what the test registers (sockets, sessions, buses), also when it fails."""
-    things = []
-    yield things.append
-    for thing in reversed(things):
-        thing.shutdown() if isinstance(thing, can.BusABC) else thing.close()
 
 
 def udp_socket(address: tuple[str, int], timeout_s: float = 3.0) -> socket.socket:

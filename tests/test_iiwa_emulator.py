@@ -20,6 +20,7 @@ import pytest
 from rcbench.controllers import kinematics as kin
 from rcbench.emulators import iiwa as emu
 from rcbench.emulators.iiwa import CartesianServo, IiwaConfig
+from rcbench.emulators.launcher import stop_processes
 from rcbench.protocols.backplane import ARM_SETPOINT, WIRE_EVENT, WORLD_MEASUREMENT, BackplaneConfig, open_session
 from rcbench.protocols.iiwa import HOME_POSE
 from samples import world_command
@@ -273,29 +274,13 @@ class Running:
         self.sock.sendto(payload, self.robot)
 
     def close(self):
-        for proc in (self.proc, self.world):
-            if proc.poll() is None:
-                proc.terminate()
-                try:
-                    proc.wait(5)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+        stop_processes((self.proc, self.world))
         self.sock.close()
 
 
 @pytest.fixture
-def start_emulator():
-    running = []
-
-    def start(*args):
-        r = Running(*args)
-        running.append(r)
-        return r
-
-    yield start
-    for r in running:
-        r.close()
+def start_emulator(closing):
+    return lambda *args: closing(Running(*args))
 
 
 def joints_fk(data):

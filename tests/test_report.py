@@ -15,7 +15,7 @@ import pytest
 from rcbench.harness.verdict.analysis import AttemptStatus, analyze, load_recording
 from rcbench.harness.recording.provenance import git_revision, version_string
 from rcbench.harness.recording.recorder import Recorder, default_metadata
-from rcbench.harness.verdict.report import Attempt, attempts, md_escape, write_junit, write_report, header
+from rcbench.harness.verdict.report import attempts, md_escape, write_junit, write_report, header
 from rcbench.harness.verdict.suite import load_suite
 from rcbench.harness.recording.synthetic import SyntheticOptions, suite_attachments, write_synthetic_run
 

@@ -232,17 +232,8 @@ class PlantProcess:
 
 
 @pytest.fixture
-def plant_factory(tmp_path):
-    started: list[PlantProcess] = []
-
-    def start(base_port: int, *extra: str) -> PlantProcess:
-        plant = PlantProcess(tmp_path, base_port, *extra)
-        started.append(plant)
-        return plant
-
-    yield start
-    for plant in started:
-        plant.close()
+def plant_factory(tmp_path, closing):
+    return lambda base_port, *extra: closing(PlantProcess(tmp_path, base_port, *extra))
 
 
 def test_aligned_at_start_zero_force_and_telemetry_in_batches(plant_factory):

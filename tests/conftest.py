@@ -1,0 +1,49 @@
+"""Fixtures every test module may use: processes started for a test and the things it opens are stopped and
+closed when it ends, also when it fails.
+
+- ``spawn(*argv)``: ``python -m argv...`` as a subprocess (stdout discarded, stderr kept); every one is
+  stopped at the end (:func:`rcbench.emulators.launcher.stop_processes`: SIGTERM, one deadline, SIGKILL).
+- ``closing(thing)``: registers a socket, a session, a bus or any object with ``close()`` (a python-can
+  bus is shut down), closed in reverse order at the end; returns ``thing``.
+
+The helper modules beside this file (``samples``, ``attempts``, ``crane_reference``, ``foxglove_ws``) are
+imported by name: pytest puts this folder on ``sys.path``.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from rcbench.emulators.launcher import stop_processes
+
+
+@pytest.fixture
+def spawn():
+    procs: list[subprocess.Popen] = []
+
+    def start(*argv: str) -> subprocess.Popen:
+        proc = subprocess.Popen([sys.executable, "-m", *argv], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                text=True)
+        procs.append(proc)
+        return proc
+
+    yield start
+    stop_processes(procs)
+
+
+@pytest.fixture
+def closing():
+    import can
+
+    things: list = []
+
+    def register(thing):
+        things.append(thing)
+        return thing
+
+    yield register
+    for thing in reversed(things):
+        thing.shutdown() if isinstance(thing, can.BusABC) else thing.close()
