@@ -29,6 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.opcode import Opcode
+from mcap.writer import MCAP0_MAGIC
 
 from rcbench.harness.recording import schema as rs
 from rcbench.harness.live.witness import WITNESS_TOPIC, witness_criteria
@@ -36,9 +38,12 @@ from rcbench.harness.verdict.suite import CRITERIA, CriterionKind, Limit, Suite,
 
 log = logging.getLogger("rcbench.harness.verdict.analysis")
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX = 0x03, 0x04, 0x05, 0x06, 0x07
-_OP_FOOTER, _OP_ATTACHMENT, _OP_METADATA, _OP_DATA_END = 0x02, 0x09, 0x0C, 0x0F
+MCAP_MAGIC = MCAP0_MAGIC                  # the file's first and last 8 bytes
+# the mcap library's opcodes, as plain ints (compared once per record in the reader's inner loops)
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = int(Opcode.SCHEMA), int(Opcode.CHANNEL), int(Opcode.MESSAGE)
+_OP_CHUNK, _OP_MESSAGE_INDEX = int(Opcode.CHUNK), int(Opcode.MESSAGE_INDEX)
+_OP_FOOTER, _OP_ATTACHMENT = int(Opcode.FOOTER), int(Opcode.ATTACHMENT)
+_OP_METADATA, _OP_DATA_END = int(Opcode.METADATA), int(Opcode.DATA_END)
 _MSG_HEADER = 2 + 4 + 8 + 8            # channel id, sequence, log time, publish time
 _REC_HEADER = 9                        # opcode + u64 length
 
