@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _benchfig import BenchResult, Figure, MachineLoad, emit, log  # noqa: E402
 
 SCRIPT = "bench/bench_loop.py"
-CONTROL_RT_PRIORITY = 50        # as harness/commands/trials.py gives the control loop
+CONTROL_RT_PRIORITY = 50        # as harness/live/session.py gives the control loop
 LOOPS = ("scheduler", "naive", "absolute")
 LOOP_LABEL = {"scheduler": "PeriodicScheduler", "naive": "naive time.sleep(period) loop",
               "absolute": "absolute-deadline sleep, no spin"}

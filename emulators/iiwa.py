@@ -47,7 +47,6 @@ truth (:data:`IIWA_TRUTH`) every 4 ms and in every tick that sends a state.
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import json
 import logging
 import math
@@ -62,6 +61,7 @@ import numpy as np
 
 from rcbench.controllers import kinematics as kin
 from rcbench.tomlfile import ConfigError, no_unknown, read_toml
+from rcbench.validate import check_ipv4
 from rcbench.emulators.base import Emulator
 from rcbench.emulators.faults import FaultSettings, ForceFaults, WireFaults, add_fault_arguments, faults_from_args
 from rcbench.protocols.timestamps import enable_kernel_timestamps, recvfrom_stamped
@@ -137,10 +137,7 @@ class IiwaConfig:
 
     def __post_init__(self) -> None:
         for name in ("bind", "pc_address"):
-            try:
-                ipaddress.IPv4Address(getattr(self, name))
-            except ValueError:
-                raise ValueError(f"iiwa config {name}: not an IPv4 address: {getattr(self, name)!r}") from None
+            check_ipv4(f"iiwa config {name}", getattr(self, name))
         for name in ("command_port", "state_port"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not (1 <= value <= 65535):
@@ -308,6 +305,8 @@ class CartesianServo:
         return self._v[0]
 
     def set_target(self, position_m: np.ndarray, rotation: np.ndarray) -> None:
+        """The new target pose.  ``rotation`` is taken as given: pass a new matrix for a new orientation,
+        never the previous one changed in place (the same object is read as the same orientation)."""
         position = [float(v) for v in position_m]
         if self._target_time_s is not None:
             interval = self.time_s - self._target_time_s

@@ -363,7 +363,7 @@ def _seal(message, signals: dict[str, int]) -> bytes:
     signals["Crc"] = 0
     try:
         body = bytearray(message.encode(signals, scaling=False, strict=False))
-    except (cantools.database.EncodeError, ValueError) as exc:
+    except (cantools.database.EncodeError, ValueError, OverflowError, KeyError) as exc:
         raise ValueError(f"{message.name}: cannot encode {signals}: {exc}") from exc
     body[CRC_BYTE] = crc8(body[:CRC_BYTE])
     return bytes(body)

@@ -28,6 +28,8 @@ def loads_toml(text: str, origin: str) -> dict:
         raise ConfigError(f"{origin}: not valid TOML: {exc}") from None
     except RecursionError:
         raise ConfigError(f"{origin}: not valid TOML: nested too deeply") from None
+    except ValueError as exc:        # e.g. an integer beyond Python's 4300-digit conversion limit
+        raise ConfigError(f"{origin}: not valid TOML: {exc}") from None
 
 
 def read_text(path: str | Path) -> str:
@@ -70,7 +72,7 @@ def number(data: dict, key: str, path: str, *, default: Any = ..., positive: boo
     cond = " > 0" if positive else " >= 0" if nonnegative else ""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not is_finite(value) \
             or (positive and value <= 0) or (nonnegative and value < 0):
-        raise ConfigError(f"{full}: expected a number{cond}, got {value!r}")
+        raise ConfigError(f"{full}: expected a number{cond}, got {_short(value)}")
     return float(value)
 
 

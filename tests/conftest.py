@@ -45,5 +45,11 @@ def closing():
         return thing
 
     yield register
+    errors = []
     for thing in reversed(things):
-        thing.shutdown() if isinstance(thing, can.BusABC) else thing.close()
+        try:
+            thing.shutdown() if isinstance(thing, can.BusABC) else thing.close()
+        except Exception as exc:            # the rest are closed all the same
+            errors.append(exc)
+    if errors:
+        raise errors[0]

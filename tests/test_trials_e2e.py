@@ -299,3 +299,34 @@ def _wait_for_line(proc: subprocess.Popen, text: str, timeout_s: float) -> None:
         if proc.poll() is not None:
             break
     raise TimeoutError(f"{text!r} not seen; output:\n{''.join(seen)[-2000:]}")
+
+
+def test_ctrl_c_twice_stops_safely_releases_the_bench_and_keeps_a_whole_recording(tmp_path):
+    """The operator presses Ctrl-C during a trial, and again at once: the second must not cut the safe stop
+    or the release short (the robot holds, the crane gets zero then a disable, the emulators are stopped and
+    the recording is finished with its summary)."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_trials_cmd(out, "e2e-int", 17560, 34060, 43470, "--attempts", "1", "--no-figures"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(8.0)                      # start-up (≈ 2 s), the move to start, into the trial
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert "stopping safely" in err, err[-3000:]
+    assert proc.returncode in (1, 130), err[-3000:]      # 130: a Ctrl-C after the release ends the report
+    left = subprocess.run(["pgrep", "-f", "rcbench.emulators.* --bench e2e-int"], capture_output=True, text=True)
+    assert left.stdout == "", f"emulators left running: {left.stdout}"
+    with (out / "trials.mcap").open("rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None          # finished by its writer, summary included
+        events = [json.loads(m.data)["message"] for _, _, m in reader.iter_messages(topics=["/events"])]
+        frames = [m.data for _, _, m in reader.iter_messages(topics=["/wire/can/tx"])]
+    assert "suite interrupted by the operator" in events
+    last = [crane_proto.decode_command(d[24:32]) for d in frames[-3:]]
+    assert all(c.refs == (0, 0, 0) for c in last) and last[-1].enable is False   # crane zeroed, then disabled

@@ -63,7 +63,7 @@ def table_file_stem(topic: str) -> str:
 
 # --- reading -----------------------------------------------------------------------------------------
 
-log = logging.getLogger("rcbench.harness.export")
+log = logging.getLogger("rcbench.harness.commands.export")
 
 #: ROS 1 primitive types of a fixed size -> numpy type (little-endian, as ROS 1 serialises them)
 _ROS1_NUMPY = {"bool": "u1", "int8": "i1", "byte": "i1", "uint8": "u1", "char": "u1", "int16": "<i2",

@@ -282,8 +282,8 @@ def run_suite(suite, trials, target: Target, args, out: Path, console) -> int:
         console.print(f"trial {o.name} attempt {o.extra.get('attempt', 1)}: "
                       f"{'completed' if o.completed else 'STOPPED: ' + o.reason} "
                       f"({o.cycles} cycles, {o.overruns} overruns, {o.late_wakeups} late wake-ups)")
-    if bench.recorder is None:
-        return 1
+    if bench.recorder is None or any(f.startswith("the recorder") for f in bench.release_failures):
+        return 1                   # no file, or one its writer could not finish: nothing to judge
     # the trials' own real time: every attempt that ran (a re-run of an invalid attempt is trial time too)
     trial_time_s = sum(o.duration_s for o in outcomes) if outcomes else sum(t.trapezoid.duration_s for t in trials)
     return report(out, console, wall_s, trial_time_s, bench.realtime, interrupted=bench.stop_signal is not None,
@@ -314,6 +314,7 @@ def _run_trials(bench, trials, args, console, outcomes: list) -> None:
                              bench.judge, before_attempt=bench.place)
             runtime.safe_stop()          # the orderly end: robot holds, crane zeroed then disabled
     except KeyboardInterrupt:
+        bench.defer_signals()      # a second Ctrl-C must not cut the safe stop short
         _print_interrupted(console, bench)
         bench.recorder.event("warning", "suite interrupted by the operator")
         if runtime is not None:

@@ -6,7 +6,9 @@ the bench witness and the control thread's real-time conditions (SCHED_FIFO, its
 leaving it -- normally, on an error or on the operator's Ctrl-C / SIGTERM -- releases them in reverse,
 the recorder closed after everything that writes to it, and what real-time conditions were obtained
 written into the recording's metadata.  SIGINT and SIGTERM become ``KeyboardInterrupt`` while the
-session is open, so the caller's handler can stop the robot and crane safely.
+session is open, so the caller's handler can stop the robot and crane safely; from then on (and while the
+session is released) a further one is only remembered, so nothing cuts the safe stop or the release
+short.  After the release the previous handlers are back: another Ctrl-C then ends the report.
 
 :func:`run_attempts` is the trial loop: each trial until an attempt is valid (PASS or FAIL) or the
 attempts are spent, judged between attempts from the recording by :class:`AttemptJudge` while the robot
@@ -16,6 +18,7 @@ holds; :func:`reach_start` the move to the start pose with its retries.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import sys
@@ -24,6 +27,8 @@ import time
 from pathlib import Path
 
 from rcbench.protocols.backplane import BackplaneConfig
+
+log = logging.getLogger("rcbench.harness.live.session")
 
 EMULATORS = ("plant", "iiwa", "crane")
 CONTROL_RT_PRIORITY = 50     # the control loop ...
@@ -52,6 +57,7 @@ class SuiteBench:
         self.placement = None if args.no_affinity else CpuPlacement(isolate=args.isolate_control_cpu)
         self.pm_qos = PmQos()
         self.stop_signal: int | None = None          # the signal that interrupted the run, if any
+        self.release_failures: list[str] = []        # what could not be released at the end (logged)
         self._previous_handlers: dict = {}
 
     @property
@@ -155,34 +161,58 @@ class SuiteBench:
             self.realtime.update({f"emulator {k}": v for k, v in self.emulators.realtime.items()})
         self.recorder.event("info", "realtime: " + "; ".join(f"{k}: {v}" for k, v in self.realtime.items()))
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, exc, tb) -> None:
+        """Release everything, in order, whatever happens meanwhile: a further Ctrl-C or SIGTERM is only
+        remembered (the release is bounded: each step has its own deadline), a step that fails is logged
+        and the next one runs -- a recorder left open or emulators left running are worse than either."""
+        self.defer_signals()
+        if exc_type is KeyboardInterrupt and self.recorder is not None:
+            self._release("the interruption event", lambda: self.recorder.event(
+                "warning", "suite interrupted by the operator"))
         from rcbench.harness.live.scheduler import disable_realtime
 
-        disable_realtime()
-        self.pm_qos.release()
+        self._release("real-time priority", disable_realtime)
+        self._release("PM QoS", self.pm_qos.release)
         if self.placement is not None:
-            self.placement.release([os.getpid()])
+            self._release("CPU placement", lambda: self.placement.release([os.getpid()]))
         if self.recorder is not None and self.realtime:
-            try:
-                self.recorder.add_metadata("realtime", self.realtime)     # what was obtained, in the file
-            except (RuntimeError, OSError):
-                pass                                                       # (the recorder never started)
-        if self.witness is not None:
-            self.witness.stop()          # before the recorder: it holds a write end of the recorder's pipe
+            # what was obtained, in the file ((RuntimeError, OSError): the recorder never started)
+            self._release("the realtime metadata", lambda: self.recorder.add_metadata("realtime", self.realtime),
+                          quiet=(RuntimeError, OSError))
+        if self.witness is not None:     # before the recorder: it holds a write end of the recorder's pipe
+            self._release("the witness", self.witness.stop)
         if self.judge is not None:
-            self.judge.close()
+            self._release("the attempt judge", self.judge.close)
         for client in (self.iiwa, self.crane):
             if client is not None:
-                client.close()
+                self._release(type(client).__name__, client.close)
+        if self.recorder is not None:
+            self._release("the recorder", self.recorder.close)
+        if self.session is not None:
+            self._release("the backplane session", self.session.close)
+        if self.emulators is not None:
+            self._release("the emulators", self.emulators.stop)
         for s, handler in self._previous_handlers.items():
             signal.signal(s, handler)
         self._previous_handlers = {}
-        if self.recorder is not None:
-            self.recorder.close()
-        if self.session is not None:
-            self.session.close()
-        if self.emulators is not None:
-            self.emulators.stop()
+
+    def defer_signals(self) -> None:
+        """From now on a Ctrl-C or SIGTERM is only remembered: what runs next (the safe stop, the release)
+        must not be cut short by the operator pressing Ctrl-C again."""
+        for s in self._previous_handlers:
+            signal.signal(s, self._remember_signal)
+
+    def _remember_signal(self, signum, _frame) -> None:
+        self.stop_signal = self.stop_signal or signum
+
+    def _release(self, what: str, step, quiet: tuple = ()) -> None:
+        try:
+            step()
+        except quiet:
+            pass
+        except Exception as exc:         # noqa: BLE001 -- the next release must run
+            log.warning("releasing %s failed: %s", what, exc)
+            self.release_failures.append(f"{what}: {exc}")
 
 
 def run_attempts(runtime, trials, max_attempts: int, mcap: Path, console, dead, outcomes: list,

@@ -12,9 +12,9 @@ readable up to its last half second: if the *harness* is killed, the writer sees
 and finishes the file properly (summary included); if the *writer* is killed, the file lacks only its
 summary and last chunk, and :func:`rcbench.harness.verdict.analysis.load_recording` reads what is there.
 
-With a ``backplane``, the writer process also subscribes to ``rcbench/<bench>/**`` (Zenoh FIFO channel
-handler drained by a thread of the writer process, role ``"recorder"``) and records the emulators'
-telemetry with its own receive time (see :func:`schema.topic_for_key`).
+With a ``backplane``, the writer process also subscribes to ``rcbench/<bench>/**`` (a callback on Zenoh's
+own receive thread queues each sample with its receive time; role ``"recorder"``) and records the
+emulators' telemetry with its own receive time (see :func:`schema.topic_for_key`).
 
 Frame on the pipe: ``<I frame_len><H topic_id><q t_ns>payload`` (``frame_len`` counts what follows it);
 for wire topics the payload is ``<I ident>data`` and the writer adds the digest.
@@ -675,6 +675,25 @@ class _ZenohTap:
 WRITER_DRAIN_PERIOD_S = 0.02
 
 
+def _record_frames(writer: _Writer, buf: bytearray) -> None:
+    """Write every whole frame at the front of ``buf`` and remove it (a partial one waits for its rest)."""
+    pos, end = 0, len(buf)
+    while end - pos >= 4:
+        (n,) = struct.unpack_from("<I", buf, pos)
+        if end - pos - 4 < n:
+            break
+        tid, t_ns = struct.unpack_from("<Hq", buf, pos + 4)
+        payload = bytes(buf[pos + 14:pos + 4 + n])
+        pos += 4 + n
+        if tid == CONTROL_TOPIC_ID:
+            control = json.loads(payload)
+            writer.extra_metadata.update(control.pop("metadata", {}))
+            writer.harness_stats.update(control)
+        else:
+            writer.record(tid, t_ns, payload)
+    del buf[:pos]
+
+
 def _writer_main(read_fd: int) -> int:
     import signal
 
@@ -694,25 +713,9 @@ def _writer_main(read_fd: int) -> int:
         ready, _, _ = select.select([read_fd], [], [], 0.05)
         if ready:
             data = os.read(read_fd, 1 << 20)
-            if not data:
-                eof = True
+            eof = not data
             buf += data
-            pos = 0
-            end = len(buf)
-            while end - pos >= 4:
-                (n,) = struct.unpack_from("<I", buf, pos)
-                if end - pos - 4 < n:
-                    break
-                tid, t_ns = struct.unpack_from("<Hq", buf, pos + 4)
-                payload = bytes(buf[pos + 14:pos + 4 + n])
-                pos += 4 + n
-                if tid == CONTROL_TOPIC_ID:
-                    control = json.loads(payload)
-                    writer.extra_metadata.update(control.pop("metadata", {}))
-                    writer.harness_stats.update(control)
-                else:
-                    writer.record(tid, t_ns, payload)
-            del buf[:pos]
+            _record_frames(writer, buf)
         if tap is not None:
             q = tap.queue
             while q:
@@ -724,6 +727,14 @@ def _writer_main(read_fd: int) -> int:
             last_flush = now
         if not eof:
             stop.wait(WRITER_DRAIN_PERIOD_S)
+    if not eof:                          # SIGTERM: what is already in the pipe goes in the file too
+        os.set_blocking(read_fd, False)
+        try:
+            while data := os.read(read_fd, 1 << 20):
+                buf += data
+                _record_frames(writer, buf)
+        except BlockingIOError:
+            pass
     if tap is not None:
         tap.close()
         while tap.queue:
