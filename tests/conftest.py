@@ -1,4 +1,9 @@
-"""Fixtures every test module may use: processes started for a test and the things it opens are stopped and
+"""The tests follow the package's rooms: ``controllers/``, ``protocols/``, ``emulators/``, ``live/``,
+``recording/`` and ``verdict/`` hold the tests of those folders (``live``, ``recording`` and ``verdict``
+are the harness's rooms); the whole-bench tests stay here (the trials end to end, the fault suite, the
+command line as a new user meets it, the benchmark tools).  ``data/`` holds their shared inputs.
+
+Fixtures every test module may use: processes started for a test and the things it opens are stopped and
 closed when it ends, also when it fails.
 
 - ``spawn(*argv)``: ``python -m argv...`` as a subprocess (stdout discarded, stderr kept); every one is

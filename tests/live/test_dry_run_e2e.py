@@ -13,7 +13,7 @@ import pytest
 
 pytestmark = pytest.mark.slow
 
-SHORT_SUITE = Path(__file__).parent / "data" / "short_suite.toml"
+SHORT_SUITE = Path(__file__).parents[1] / "data" / "short_suite.toml"
 CAN = "udp_multicast:239.74.163.2:43460"
 BENCH = f'''[robot]
 ip = "127.0.0.2"

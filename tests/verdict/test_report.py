@@ -19,7 +19,7 @@ from rcbench.harness.verdict.report import attempts, md_escape, write_junit, wri
 from rcbench.harness.verdict.suite import load_suite
 from rcbench.harness.recording.synthetic import SyntheticOptions, suite_attachments, write_synthetic_run
 
-XSD = Path(__file__).parent / "data" / "JUnit.xsd"
+XSD = Path(__file__).parents[1] / "data" / "JUnit.xsd"
 STOP = "|F| = 130.2 N > 120 N"
 TARGET = {"emulated": True, "robot": "127.0.0.1:30002", "pc": "127.0.0.1:30008", "crane_channel": "rcbench-test",
           "emulator_profile": "nominal"}

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from rcbench.harness.recording import schema as rs
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _expand(name: str) -> list[str]:

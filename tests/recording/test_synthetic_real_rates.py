@@ -15,7 +15,7 @@ from rcbench.harness.recording.schema import HARNESS_TOPICS
 from rcbench.harness.verdict.suite import parse_suite
 from rcbench.harness.recording.synthetic import StreamRates, suite_attachments, write_real_rate_run
 
-SHORT_SUITE = Path(__file__).parent / "data" / "short_suite.toml"
+SHORT_SUITE = Path(__file__).parents[1] / "data" / "short_suite.toml"
 
 
 @pytest.fixture(scope="module")

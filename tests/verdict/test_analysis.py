@@ -165,7 +165,7 @@ def test_latency_matching_leaves_repeats_within_the_window_unmatched():
 def test_cli_simulate_recording_and_missing_suite_say_what_to_do(tmp_path, suite, capsys):
     from rcbench.harness.commands import simulate
     sim = simulate.write_mcap(simulate.run_all(groups=("paper",)), tmp_path / "simulate.mcap", {})
-    shipped = Path(__file__).resolve().parents[1] / "harness" / "suites" / "paper_experiment.toml"
+    shipped = Path(__file__).resolve().parents[2] / "harness" / "suites" / "paper_experiment.toml"
     for extra in ([], ["--suite", str(shipped)]):
         assert _cli([str(sim), "--no-report", *extra]) == 2
         err = capsys.readouterr().err

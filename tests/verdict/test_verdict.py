@@ -27,7 +27,7 @@ from rcbench.harness.recording.synthetic import ScriptedClock, SyntheticOptions,
 from rcbench.harness.live.supervisor import StopCode
 from rcbench.harness.live.witness import WITNESS_TOPIC, _intersect, witness_criteria
 
-SHORT_SUITE = Path(__file__).parent / "data" / "short_suite.toml"
+SHORT_SUITE = Path(__file__).parents[1] / "data" / "short_suite.toml"
 SUITE = load_suite(SHORT_SUITE)
 P_NS = int(SUITE.period_s * 1e9)            # 4 ms
 MS = 1_000_000

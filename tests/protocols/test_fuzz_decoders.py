@@ -431,8 +431,8 @@ def test_sample_layout_mutations(layout):
 
 # --- TOML: the suite and bench loaders ------------------------------------------------------------------
 
-SHORT_SUITE = Path(__file__).parent / "data" / "short_suite.toml"
-EXAMPLE_BENCH = Path(__file__).parent.parent / "harness" / "benches" / "example_real.toml"
+SHORT_SUITE = Path(__file__).parents[1] / "data" / "short_suite.toml"
+EXAMPLE_BENCH = Path(__file__).parents[2] / "harness" / "benches" / "example_real.toml"
 TOML_VALUES = ["nan", "inf", "-inf", "+inf", "-1", "0", "-0.0", "1e400", "1" + "0" * 400, "-" + "9" * 30, '"abc"',
                '""', "[]", "{}", "true", "1979-05-27", "07:32:00", "5e-324", "1.7976931348623157e308", "0x7FFF",
                "[1, 2]", "{ max = nan, source = \"x\" }", "{ min = 5, max = 1, source = \"x\" }",

@@ -109,7 +109,7 @@ def test_the_command_step_limit_is_the_iiwa_emulators_hazard_threshold():
 
     from rcbench.emulators.iiwa import IiwaConfig
 
-    short = Path(__file__).parent / "data" / "short_suite.toml"
+    short = Path(__file__).parents[1] / "data" / "short_suite.toml"
     for suite in (load_suite(), load_suite(short)):
         limit = suite.trials[0].criteria["robot_command_step_max_mm"]
         assert limit.max == IiwaConfig().hazard_step_mm == IiwaConfig.from_toml().hazard_step_mm

@@ -14,7 +14,7 @@ from rcbench.protocols.canbus import open_bus
 
 pytestmark = pytest.mark.slow
 
-SHORT_SUITE = Path(__file__).parent / "data" / "short_suite.toml"
+SHORT_SUITE = Path(__file__).parents[1] / "data" / "short_suite.toml"
 
 
 def test_short_suite_over_socketcan_vcan0(tmp_path):
