@@ -61,42 +61,42 @@ def no_unknown(data: dict, allowed: set[str] | dict, path: str) -> None:
         raise ConfigError(f"{_full(path, unknown[0])}: unknown key (allowed: {', '.join(sorted(allowed))})")
 
 
+def _lookup(data: dict, key: str, path: str, default: Any) -> tuple[Any, bool]:
+    """(the value, True) if ``key`` is given; (``default``, False) if not; ConfigError if it must be."""
+    if key in data:
+        return data[key], True
+    if default is ...:
+        raise ConfigError(f"{_full(path, key)}: missing")
+    return default, False
+
+
 def number(data: dict, key: str, path: str, *, default: Any = ..., positive: bool = False,
            nonnegative: bool = False) -> float:
-    full = _full(path, key)
-    if key not in data:
-        if default is ...:
-            raise ConfigError(f"{full}: missing")
-        return default
-    value = data[key]
+    value, given = _lookup(data, key, path, default)
+    if not given:
+        return value
     cond = " > 0" if positive else " >= 0" if nonnegative else ""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not is_finite(value) \
             or (positive and value <= 0) or (nonnegative and value < 0):
-        raise ConfigError(f"{full}: expected a number{cond}, got {_short(value)}")
+        raise ConfigError(f"{_full(path, key)}: expected a number{cond}, got {_short(value)}")
     return float(value)
 
 
 def integer(data: dict, key: str, path: str, *, minimum: int = 1, default: Any = ...) -> int:
-    full = _full(path, key)
-    if key not in data:
-        if default is ...:
-            raise ConfigError(f"{full}: missing")
-        return default
-    value = data[key]
+    value, given = _lookup(data, key, path, default)
+    if not given:
+        return value
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ConfigError(f"{full}: expected an integer >= {minimum}, got {_short(value)}")
+        raise ConfigError(f"{_full(path, key)}: expected an integer >= {minimum}, got {_short(value)}")
     return value
 
 
 def string(data: dict, key: str, path: str, *, default: Any = ...) -> str:
-    full = _full(path, key)
-    if key not in data:
-        if default is ...:
-            raise ConfigError(f"{full}: missing")
-        return default
-    value = data[key]
+    value, given = _lookup(data, key, path, default)
+    if not given:
+        return value
     if not isinstance(value, str) or (default is ... and not value.strip()):
-        raise ConfigError(f"{full}: expected a non-empty string, got {_short(value)}")
+        raise ConfigError(f"{_full(path, key)}: expected a non-empty string, got {_short(value)}")
     return value
 
 
