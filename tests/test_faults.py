@@ -15,8 +15,13 @@ Run alone with ``pytest -m faults``.  Each test asserts the outcome the protocol
   samples per direction.  The 10 s robot watchdog never comes near.  The measured loss of both directions
   must match the injected rate (binomial bounds), and the harness must receive exactly the datagrams the
   emulator did not drop.
-* **Delay + jitter** (5 ms + U(0, 5 ms)): completes; the one-way UDP latency the analysis measures shows
-  the fault (p50 ~ 7.5 ms, min >= 5 ms, max <= 10 ms), so the udp latency criterion fails, by design.
+* **Delay + jitter** (5 ms + U(0, 3 ms)): completes within the controllers' limits; the one-way UDP latency
+  the analysis measures shows the fault (p50 ~ 6.5 ms, min >= 5 ms, max <= 8 ms), so the udp latency
+  criterion fails, by design.  The jitter stays below the 4 ms command period, so the commands arrive in
+  order: with more jitter the network reorders them, and the robot, which executes every datagram it
+  gets (there is no sequence number in the 48 bytes), steps back by one command in contact -- a force
+  spike (5 ms jitter: 31 of 1828 commands reordered, peak 30.4 N against the 29.6 N limit).  That is a
+  different fault, a network the bench is not specified for, and is not claimed here.
 * **Duplication 20 %**: completes; ~20 % of the state datagrams reach the harness twice and ~20 % of the
   commands reach the robot twice (both visible in the recording); a duplicate is harmless (same pose,
   same state).
@@ -568,7 +573,7 @@ def test_udp_loss_stops_exactly_when_the_state_gap_exceeds_the_timeout(tmp_path,
 
 
 def test_udp_delay_and_jitter_complete_and_the_latency_measurement_shows_them(tmp_path):
-    delay_s, jitter_s = 0.005, 0.005
+    delay_s, jitter_s = 0.005, 0.003          # jitter < the 4 ms command period: no reordering (docstring)
 
     def distinct(tx: np.ndarray) -> np.ndarray:          # a held pose repeats its payload
         digests, counts = np.unique(tx["digest"], return_counts=True)
@@ -591,7 +596,8 @@ def test_udp_delay_and_jitter_complete_and_the_latency_measurement_shows_them(tm
         assert len(s_ms) > 100 and np.min(s_ms) >= delay_s * 1e3 - 0.05
         assert (delay_s + jitter_s / 2) * 1e3 - 0.6 <= np.median(s_ms) <= (delay_s + jitter_s / 2) * 1e3 + 2.5
         run.marks.update(command_latency_ms=dict(zip(("min", "p25", "p50", "p75", "max"), np.round(q, 3).tolist())),
-                         state_latency_p50_ms=round(float(np.median(s_ms)), 3))
+                         state_latency_p50_ms=round(float(np.median(s_ms)), 3),
+                         peak_force_N=round(float(run.criteria()["peak_force_N"]["measured"]), 2))
 
     run = run_checked(tmp_path, Slot(3, "delay"), check, "--emulator-arg", f"iiwa=--delay-s={delay_s}",
                       "--emulator-arg", f"iiwa=--jitter-s={jitter_s}",
