@@ -26,7 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from rcbench.harness.verdict.analysis import analyze, load_recording
+from rcbench.harness.verdict.analysis import analyze, read_for_analysis
 from rcbench.harness.recording.recorder import Recorder
 from rcbench.harness.verdict.suite import load_suite, parse_suite
 from rcbench.harness.recording.synthetic import suite_attachments, write_real_rate_run
@@ -123,7 +123,7 @@ def main() -> None:
         compared = compare_rates(path, args.compare) if args.compare else None
         with MachineLoad() as load:
             t0 = time.perf_counter()
-            rec = load_recording(path)
+            rec = read_for_analysis(path)
             t1 = time.perf_counter()
             result = analyze(rec)
             t2 = time.perf_counter()

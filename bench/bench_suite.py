@@ -127,7 +127,8 @@ def suite_text_for(config: RunConfig, source_text: str) -> str:
 
 
 def run_one(config: RunConfig, index: int, suite_source: str, trials: list[str], work: Path) -> dict:
-    from rcbench.harness.verdict.analysis import analyze, load_recording, platform_stalls
+    from rcbench.harness.recording.reader import load_recording
+    from rcbench.harness.verdict.analysis import analyze, attached_suite, platform_stalls
 
     out = work / config.name
     out.mkdir(parents=True, exist_ok=True)
@@ -186,7 +187,7 @@ def run_one(config: RunConfig, index: int, suite_source: str, trials: list[str],
     not_run = [t.name for t in result.trials if t.t_start_ns == 0]
     failures += [f"{name}: not run (the suite stopped before it)" for name in not_run]
     d = {
-        "run": config.name, "profile": config.profile, "period_s": rec.suite.period_s, "exit_code": proc.returncode,
+        "run": config.name, "profile": config.profile, "period_s": attached_suite(rec).period_s, "exit_code": proc.returncode,
         "passed": result.passed, "failures": failures, "wall_s": wall_s, "trials_s": trial_time_s,
         "trials_measured_s": measured_s, "attempts": len(attempts),
         "reruns": len(attempts) - len({t.name.split("#")[0] for t in attempts}), "overhead_s": wall_s - trial_time_s,
@@ -209,7 +210,9 @@ def run_one(config: RunConfig, index: int, suite_source: str, trials: list[str],
 
 
 def result_window_s(rec) -> float:
-    suite = rec.suite
+    from rcbench.harness.verdict.analysis import attached_suite
+
+    suite = attached_suite(rec)
     return suite.analysis.latency_match_window_s if suite is not None else 0.1
 
 

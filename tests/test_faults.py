@@ -99,7 +99,8 @@ from mcap.reader import make_reader
 from rcbench.controllers.simulation import simulate_scheme
 from attempts import assert_invalid_only_by_the_witness, deciding_attempt, witness_interference
 
-from rcbench.harness.verdict.analysis import Recording, load_recording, match_latency_ns
+from rcbench.harness.recording.reader import Recording, load_recording
+from rcbench.harness.verdict.analysis import match_latency_ns
 from rcbench.harness.recording.schema import OVERRUN_LATE_WAKE
 from rcbench.harness.verdict.suite import load_suite
 from rcbench.harness.live.supervisor import StopCode

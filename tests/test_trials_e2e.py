@@ -61,7 +61,7 @@ def test_short_suite_passes_records_everything_and_analyze_agrees(tmp_path):
                          timeout=300)
     code, result = _analyze_json(out / "trials.mcap")
     # the witness sampled at >= 100 Hz through the run (steal, run-queue wait of every bench process)
-    from rcbench.harness.verdict.analysis import load_recording
+    from rcbench.harness.recording.reader import load_recording
 
     witness = load_recording(out / "trials.mcap", topics=("/bench/witness", "/trial")).json["/bench/witness"]
     t = [w["t_ns"] for w in witness]
@@ -271,7 +271,7 @@ def test_hardware_path_against_emulators_on_other_loopback_addresses(tmp_path):
 
 def _wait_for_trial_start(path: Path, timeout_s: float, starts: int = 1, proc: subprocess.Popen | None = None) -> bool:
     """Until the recording holds ``starts`` trial start records (True), or ``proc`` ended (False)."""
-    from rcbench.harness.verdict.analysis import load_recording     # reads a file that is still being written
+    from rcbench.harness.recording.reader import load_recording     # reads a file that is still being written
 
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -13,7 +13,8 @@ import json
 import sys
 from pathlib import Path
 
-from rcbench.harness.verdict.analysis import RecordingError, SuiteResult, analyze, load_recording
+from rcbench.harness.recording.reader import RecordingError
+from rcbench.harness.verdict.analysis import SuiteResult, analyze, read_for_analysis
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,7 +40,7 @@ def _analyze_one(path: Path, suite_path: Path | None) -> tuple:
     from rcbench.harness.verdict.suite import load_suite
 
     suite = load_suite(suite_path) if suite_path else None     # a bad suite is named first
-    rec = load_recording(path)
+    rec = read_for_analysis(path)
     no_trials = "/trial" not in rec.topics and not rec.trial_records()   # `rcbench trials` registers it first
     if no_trials and not rec.truncated:
         raise RecordingError(f"no trial records in {path}: a `rcbench simulate` recording? analyze judges "

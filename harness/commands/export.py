@@ -110,7 +110,7 @@ def _file_layout(schema_encoding: str, schema_text: str) -> tuple[str, np.dtype 
 
 
 def _check_magic(path: Path) -> None:
-    from rcbench.harness.verdict.analysis import MCAP_MAGIC, RecordingError
+    from rcbench.harness.recording.reader import MCAP_MAGIC, RecordingError
 
     if not path.is_file():
         raise FileNotFoundError(f"recording {'is not a file' if path.exists() else 'not found'}: {path}")

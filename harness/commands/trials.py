@@ -328,11 +328,11 @@ def _print_interrupted(console, bench) -> None:
 
 def report(out: Path, console, wall_s: float, trial_time_s: float, realtime: dict, interrupted: bool,
            figures_on: bool = True) -> int:
-    from rcbench.harness.verdict.analysis import analyze, load_recording
+    from rcbench.harness.verdict.analysis import analyze, read_for_analysis
     from rcbench.harness.commands.analyze import print_tables
     from rcbench.harness.verdict.report import write_report
 
-    recording = load_recording(out / "trials.mcap")
+    recording = read_for_analysis(out / "trials.mcap")
     result = analyze(recording)
     write_report(result, recording, out, figures_on=figures_on)
     print_tables(result, out / "trials.mcap")

@@ -27,8 +27,9 @@ from typing import Any
 import numpy as np
 
 from rcbench.harness.verdict import figures
-from rcbench.harness.verdict.analysis import (AttemptStatus, CriterionKind, CriterionResult, Recording, SuiteResult,
-                                     TrialResult, match_latency_ns)
+from rcbench.harness.recording.reader import Recording
+from rcbench.harness.verdict.analysis import (AttemptStatus, CriterionKind, CriterionResult, SuiteResult, TrialResult,
+                                              attached_suite, match_latency_ns)
 from rcbench.harness.recording.provenance import UNKNOWN, rcbench_version, sha256_hex
 from rcbench.harness.recording import schema as rs
 BENCH_KIND = CriterionKind.BENCH.value
@@ -179,7 +180,7 @@ def plot_attempt(a: Attempt, recording: Recording, path: Path) -> Path:
 
 def _match_window_ns(recording: Recording) -> int:
     try:
-        suite = recording.suite
+        suite = attached_suite(recording)
     except ValueError:
         suite = None
     return int((suite.analysis.latency_match_window_s if suite else 0.1) * 1e9)

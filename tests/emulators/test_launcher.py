@@ -276,7 +276,7 @@ def test_rcbench_emulate_live_serves_the_emulators_channels_and_records_them(tmp
     """`rcbench emulate all --live`: the recorder (a harness part the launcher is handed, never imports)
     serves what the emulators publish to the Foxglove app, and keeps it in the MCAP file."""
     from foxglove_ws import WsClient
-    from rcbench.harness.verdict.analysis import load_recording
+    from rcbench.harness.recording.reader import load_recording
 
     mcap = tmp_path / "emulate.mcap"
     proc = subprocess.Popen(

@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from rcbench.harness.recording import schema as rs
-from rcbench.harness.verdict.analysis import RecordingError
+from rcbench.harness.recording.reader import RecordingError
 from rcbench.harness.commands.export import add_arguments, read_tables, run, table_file_stem
 from rcbench.harness.recording.recorder import Recorder
 from rcbench.protocols import crane

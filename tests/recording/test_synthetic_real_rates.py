@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from rcbench.harness.verdict.analysis import analyze, load_recording
+from rcbench.harness.recording.reader import load_recording
+from rcbench.harness.verdict.analysis import analyze
 from rcbench.harness.recording.recorder import Recorder
 from rcbench.harness.recording.schema import HARNESS_TOPICS
 from rcbench.harness.verdict.suite import parse_suite

@@ -6,7 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rcbench.harness.verdict.analysis import AttemptStatus, RecordingError, analyze, load_recording, match_latency_ns
+from rcbench.harness.recording.reader import RecordingError, load_recording
+from rcbench.harness.verdict.analysis import AttemptStatus, analyze, attached_suite, match_latency_ns
 from rcbench.harness.commands.analyze import add_arguments, run
 from rcbench.harness.recording.recorder import Recorder
 from rcbench.harness.verdict.suite import load_suite
@@ -99,7 +100,7 @@ def test_truncated_file_yields_what_it_holds(nominal, tmp_path, fraction):
     assert n <= len(full.array("/control/cycle"))
     # what was read is a prefix of the full recording
     assert np.array_equal(rec.array("/control/cycle"), full.array("/control/cycle")[:n])
-    if rec.suite is not None:
+    if attached_suite(rec) is not None:
         res = analyze(rec)
         assert res.truncated and not res.passed
 

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from rcbench.harness.verdict.analysis import AttemptStatus, analyze, load_recording
+from rcbench.harness.recording.reader import load_recording
+from rcbench.harness.verdict.analysis import AttemptStatus, analyze
 from rcbench.harness.recording.provenance import git_revision, version_string
 from rcbench.harness.recording.recorder import Recorder, default_metadata
 from rcbench.harness.verdict.report import attempts, md_escape, write_junit, write_report, header

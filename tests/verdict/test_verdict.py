@@ -18,8 +18,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from rcbench.harness.verdict.analysis import (AttemptStatus, CriterionKind, SuiteResult, analyze, load_recording,
-                                             loop_timing)
+from rcbench.harness.recording.reader import load_recording
+from rcbench.harness.verdict.analysis import AttemptStatus, CriterionKind, SuiteResult, analyze, loop_timing
 from rcbench.harness.recording.recorder import Recorder
 from rcbench.harness.live.scheduler import CommandCadence, PeriodicScheduler
 from rcbench.harness.verdict.suite import CRITERIA, load_suite
