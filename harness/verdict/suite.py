@@ -214,56 +214,9 @@ def parse_suite(text: str, origin: str = "<suite>") -> Suite:
     top = {"name", "description", "period_s", "crane_command_period_s", "robot_command_period_s", "start_x_m",
            "robot", "crane", "environment", "design", "supervisor", "analysis", "criteria", "trial"}
     no_unknown(data, top, "")
-    env_t = table(data.get("environment"), "environment") if "environment" in data else None
-    if env_t is None:
-        raise SuiteError("environment: missing")
-    no_unknown(env_t, {"mass_kg", "rope_m", "K_e"}, "environment")
-    env = Environment(number(env_t, "mass_kg", "environment", positive=True),
-                      number(env_t, "rope_m", "environment", positive=True),
-                      number(env_t, "K_e", "environment", positive=True))
     design = table(data.get("design", {}), "design")
     no_unknown(design, {"tau_r_s", "tau_c_s"}, "design")
-    sup_t = table(data.get("supervisor"), "supervisor") if "supervisor" in data else None
-    if sup_t is None:
-        raise SuiteError("supervisor: missing")
-    sup_keys = {"max_force_N", "max_robot_speed_mps", "max_crane_speed_mps", "x_min_m", "x_max_m",
-                "state_timeout_periods", "crane_status_timeout_s", "settle_s"}
-    no_unknown(sup_t, sup_keys, "supervisor")
-    supervisor = SupervisorLimits(
-        max_force_N=number(sup_t, "max_force_N", "supervisor", positive=True),
-        max_robot_speed_mps=number(sup_t, "max_robot_speed_mps", "supervisor", positive=True),
-        max_crane_speed_mps=number(sup_t, "max_crane_speed_mps", "supervisor", positive=True),
-        x_min_m=number(sup_t, "x_min_m", "supervisor"),
-        x_max_m=number(sup_t, "x_max_m", "supervisor"),
-        state_timeout_periods=integer(sup_t, "state_timeout_periods", "supervisor"),
-        crane_status_timeout_s=number(sup_t, "crane_status_timeout_s", "supervisor", positive=True),
-        settle_s=number(sup_t, "settle_s", "supervisor", nonnegative=True),
-    )
-    if supervisor.x_min_m >= supervisor.x_max_m:
-        raise SuiteError(f"supervisor.x_min_m: must be < x_max_m ({supervisor.x_min_m:g} >= {supervisor.x_max_m:g})")
-    an_t = table(data.get("analysis", {}), "analysis")
-    no_unknown(an_t, {"contact_threshold_N", "contact_speed_fraction", "contact_gate_factor",
-                       "contact_min_duration_s", "sway_window_s", "latency_match_window_s",
-                       "min_samples", "witness_window_s"}, "analysis")
-    d = AnalysisSettings()
-    analysis = AnalysisSettings(
-        number(an_t, "contact_threshold_N", "analysis", default=d.contact_threshold_N, positive=True),
-        number(an_t, "contact_speed_fraction", "analysis", default=d.contact_speed_fraction, positive=True),
-        number(an_t, "contact_gate_factor", "analysis", default=d.contact_gate_factor, positive=True),
-        number(an_t, "contact_min_duration_s", "analysis", default=d.contact_min_duration_s, positive=True),
-        number(an_t, "sway_window_s", "analysis", default=d.sway_window_s, positive=True),
-        number(an_t, "latency_match_window_s", "analysis", default=d.latency_match_window_s, positive=True),
-        integer(an_t, "min_samples", "analysis", default=d.min_samples),
-        number(an_t, "witness_window_s", "analysis", default=d.witness_window_s, positive=True),
-    )
-    defaults = _criteria(data.get("criteria", {}), "criteria")
-    trials_raw = data.get("trial")
-    if not isinstance(trials_raw, list) or not trials_raw:
-        raise SuiteError("trial: expected at least one [[trial]] table")
-    trials = tuple(_trial(t, f"trial[{i}]", defaults) for i, t in enumerate(trials_raw))
-    names = [t.name for t in trials]
-    if len(set(names)) != len(names):
-        raise SuiteError(f"trial: names must be unique, got {names}")
+    supervisor = _supervisor(_required_table(data, "supervisor"))
     start_x = number(data, "start_x_m", "")
     if not (supervisor.x_min_m <= start_x <= supervisor.x_max_m):
         raise SuiteError(f"start_x_m: {start_x:g} outside the supervisor's travel window "
@@ -272,14 +225,16 @@ def parse_suite(text: str, origin: str = "<suite>") -> Suite:
         return Suite(
             name=string(data, "name", ""), description=string(data, "description", "", default=""),
             period_s=number(data, "period_s", "", default=0.004, positive=True),
-            robot=_admittance(data.get("robot"), "robot") if "robot" in data else _missing("robot"),
-            crane=_admittance(data.get("crane"), "crane") if "crane" in data else _missing("crane"),
-            environment=env,
+            robot=_admittance(_required_table(data, "robot"), "robot"),
+            crane=_admittance(_required_table(data, "crane"), "crane"),
+            environment=_environment(_required_table(data, "environment")),
             tau_r_s=number(design, "tau_r_s", "design", default=0.02, positive=True),
             tau_c_s=number(design, "tau_c_s", "design", default=0.1, positive=True),
             crane_command_period_s=number(data, "crane_command_period_s", "", default=0.010, positive=True),
             robot_command_period_s=number(data, "robot_command_period_s", "", default=0.004, positive=True),
-            start_x_m=start_x, supervisor=supervisor, analysis=analysis, trials=trials, source_text=text,
+            start_x_m=start_x, supervisor=supervisor,
+            analysis=_analysis_settings(table(data.get("analysis", {}), "analysis")),
+            trials=_trials(data.get("trial"), _criteria(data.get("criteria", {}), "criteria")), source_text=text,
         )
     except SuiteError:
         raise
@@ -287,8 +242,57 @@ def parse_suite(text: str, origin: str = "<suite>") -> Suite:
         raise SuiteError(str(exc)) from None
 
 
-def _missing(key: str):
-    raise SuiteError(f"{key}: missing")
+def _required_table(data: dict, key: str) -> dict:
+    if key not in data:
+        raise SuiteError(f"{key}: missing")
+    return table(data[key], key)
+
+
+def _environment(t: dict) -> Environment:
+    no_unknown(t, {"mass_kg", "rope_m", "K_e"}, "environment")
+    return Environment(number(t, "mass_kg", "environment", positive=True),
+                       number(t, "rope_m", "environment", positive=True),
+                       number(t, "K_e", "environment", positive=True))
+
+
+def _supervisor(t: dict) -> SupervisorLimits:
+    path = "supervisor"
+    no_unknown(t, {"max_force_N", "max_robot_speed_mps", "max_crane_speed_mps", "x_min_m", "x_max_m",
+                   "state_timeout_periods", "crane_status_timeout_s", "settle_s"}, path)
+    limits = SupervisorLimits(
+        max_force_N=number(t, "max_force_N", path, positive=True),
+        max_robot_speed_mps=number(t, "max_robot_speed_mps", path, positive=True),
+        max_crane_speed_mps=number(t, "max_crane_speed_mps", path, positive=True),
+        x_min_m=number(t, "x_min_m", path),
+        x_max_m=number(t, "x_max_m", path),
+        state_timeout_periods=integer(t, "state_timeout_periods", path),
+        crane_status_timeout_s=number(t, "crane_status_timeout_s", path, positive=True),
+        settle_s=number(t, "settle_s", path, nonnegative=True),
+    )
+    if limits.x_min_m >= limits.x_max_m:
+        raise SuiteError(f"supervisor.x_min_m: must be < x_max_m ({limits.x_min_m:g} >= {limits.x_max_m:g})")
+    return limits
+
+
+def _analysis_settings(t: dict) -> AnalysisSettings:
+    """The analysis's tunables; each has a default (AnalysisSettings)."""
+    path, d = "analysis", AnalysisSettings()
+    no_unknown(t, {"contact_threshold_N", "contact_speed_fraction", "contact_gate_factor", "contact_min_duration_s",
+                   "sway_window_s", "latency_match_window_s", "min_samples", "witness_window_s"}, path)
+    positive = {name: number(t, name, path, default=getattr(d, name), positive=True)
+                for name in ("contact_threshold_N", "contact_speed_fraction", "contact_gate_factor",
+                             "contact_min_duration_s", "sway_window_s", "latency_match_window_s", "witness_window_s")}
+    return AnalysisSettings(**positive, min_samples=integer(t, "min_samples", path, default=d.min_samples))
+
+
+def _trials(raw: Any, defaults: dict[str, Limit]) -> tuple[TrialSpec, ...]:
+    if not isinstance(raw, list) or not raw:
+        raise SuiteError("trial: expected at least one [[trial]] table")
+    trials = tuple(_trial(t, f"trial[{i}]", defaults) for i, t in enumerate(raw))
+    names = [t.name for t in trials]
+    if len(set(names)) != len(names):
+        raise SuiteError(f"trial: names must be unique, got {names}")
+    return trials
 
 
 def load_suite(path: str | Path | None = None) -> Suite:
