@@ -35,7 +35,8 @@ CAN = bytes(8)
 
 
 def _cycle_values(k, t):
-    return (t, k, k * 0.001, 0.1, 0.01, 0.09, 0.4, 0.4, 0.09, 12.5, 12.0, 0.02, 0.02, 0.35, 0.019, 0.002, 2, 0, 0)
+    return dict(zip(rs.CONTROL_CYCLE.names,
+                    (t, k, k * 0.001, 0.1, 0.01, 0.09, 0.4, 0.4, 0.09, 12.5, 12.0, 0.02, 0.02, 0.35, 0.019, 0.002, 2, 0, 0)))
 
 
 def _wait(deadline_ns: int, spin: bool) -> None:
@@ -92,8 +93,8 @@ def run_recorder(path: Path, cycles: int, period_s: float, spin: bool = True) ->
             rec.udp_tx(t, 30002, POSE)
             if k % 10 == 0:
                 rec.can_tx(t, 0x101, CAN)
-            rec.timing(k, t, t, 100_000, 90_000, 0)
-            rec.cycle(*_cycle_values(k, t))
+            rec.timing(cycle=k, scheduled_ns=t, wake_ns=t, compute_ns=100_000, cpu_ns=90_000, overrun=0)
+            rec.cycle(**_cycle_values(k, t))
             cost[k] = time.perf_counter_ns() - t0
     finally:
         stats = rec.close()

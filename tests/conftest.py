@@ -11,7 +11,7 @@ closed when it ends, also when it fails.
 - ``closing(thing)``: registers a socket, a session, a bus or any object with ``close()`` (a python-can
   bus is shut down), closed in reverse order at the end; returns ``thing``.
 
-The helper modules beside this file (``samples``, ``attempts``, ``crane_reference``, ``foxglove_ws``) are
+The helper modules beside this file (``samples``, ``attempts``, ``crane_reference``, ``crane_bench``, ``foxglove_ws``) are
 imported by name: pytest puts this folder on ``sys.path``.
 """
 

@@ -279,7 +279,8 @@ class ControlRuntime:
             stop = self._cycle(phase, supervisor, now, t, dt * (1 + wake.missed), cycles)
             compute_ns = clock.monotonic_ns() - now
             overrun = cycle_overrun_flags(wake, compute_ns, scheduler.period_ns)
-            rec.timing(self.cycle, wake.scheduled_ns, now, compute_ns, clock.thread_time_ns() - cpu_start, overrun)
+            rec.timing(cycle=self.cycle, scheduled_ns=wake.scheduled_ns, wake_ns=now, compute_ns=compute_ns,
+                       cpu_ns=clock.thread_time_ns() - cpu_start, overrun=overrun)
             overruns += wake.missed + (compute_ns > scheduler.period_ns)
             self.cycle += 1 + wake.missed
             cycles += 1
@@ -321,10 +322,12 @@ class ControlRuntime:
                 self.v_ac_sent = v_crane
         else:
             v_cmd = 0.0
-        self.rec.cycle(now, self.cycle, t, extra["v_xd"], extra["v_ar"], v_cmd, self.x_cmd_m, m.x_r_m,
-                       m.v_xr_mps, m.force_N, extra["force_filtered"], extra["v_ac"], self.v_ac_sent, m.x_c_m,
-                       m.v_c_mps, (now - m.last_state_ns) / 1e9 if m.last_state_ns else math.nan,
-                       m.crane_state, m.crane_faults, int(stop.code) if stop else 0)
+        self.rec.cycle(t_ns=now, cycle=self.cycle, trial_time_s=t, v_xd_mps=extra["v_xd"], v_ar_mps=extra["v_ar"],
+                       v_cmd_mps=v_cmd, x_cmd_m=self.x_cmd_m, x_r_m=m.x_r_m, v_xr_mps=m.v_xr_mps, force_N=m.force_N,
+                       force_filtered_N=extra["force_filtered"], v_ac_mps=extra["v_ac"], v_ac_sent_mps=self.v_ac_sent,
+                       x_c_m=m.x_c_m, v_c_mps=m.v_c_mps,
+                       state_age_s=(now - m.last_state_ns) / 1e9 if m.last_state_ns else math.nan,
+                       crane_state=m.crane_state, crane_faults=m.crane_faults, supervisor=int(stop.code) if stop else 0)
         return stop
 
     def _update_progress(self, scheduler: PeriodicScheduler, phase: Phase, t: float, next_progress: float) -> float:

@@ -274,14 +274,22 @@ class Recorder:
         self.close()
 
     # --- control-thread API (one thread only: the batch is not locked) ---------------------------
-    def cycle(self, *values) -> None:
-        """One ``/control/cycle`` sample (the fields of ``CONTROL_CYCLE`` in order, ``t_ns`` first)."""
-        self._add(_CYCLE_FRAME.pack(_CYCLE_SIZE, _TID_CYCLE, values[0], *values), values[0])
+    def cycle(self, *, t_ns: int, cycle: int, trial_time_s: float, v_xd_mps: float, v_ar_mps: float,
+              v_cmd_mps: float, x_cmd_m: float, x_r_m: float, v_xr_mps: float, force_N: float,
+              force_filtered_N: float, v_ac_mps: float, v_ac_sent_mps: float, x_c_m: float, v_c_mps: float,
+              state_age_s: float, crane_state: int, crane_faults: int, supervisor: int) -> None:
+        """One ``/control/cycle`` sample, by the names of :data:`schema.CONTROL_CYCLE` (checked at import);
+        log time = ``t_ns``."""
+        self._add(_CYCLE_FRAME.pack(_CYCLE_SIZE, _TID_CYCLE, t_ns, t_ns, cycle, trial_time_s, v_xd_mps, v_ar_mps,
+                                    v_cmd_mps, x_cmd_m, x_r_m, v_xr_mps, force_N, force_filtered_N, v_ac_mps,
+                                    v_ac_sent_mps, x_c_m, v_c_mps, state_age_s, crane_state, crane_faults,
+                                    supervisor), t_ns)
 
-    def timing(self, *values) -> None:
-        """One ``/control/timing`` sample (cycle, scheduled_ns, wake_ns, compute_ns, cpu_ns, overrun); log time =
-        wake_ns."""
-        self._add(_TIMING_FRAME.pack(_TIMING_SIZE, _TID_TIMING, values[2], *values), values[2])
+    def timing(self, *, cycle: int, scheduled_ns: int, wake_ns: int, compute_ns: int, cpu_ns: int,
+               overrun: int) -> None:
+        """One ``/control/timing`` sample, by the names of :data:`schema.CONTROL_TIMING`; log time = ``wake_ns``."""
+        self._add(_TIMING_FRAME.pack(_TIMING_SIZE, _TID_TIMING, wake_ns, cycle, scheduled_ns, wake_ns, compute_ns,
+                                     cpu_ns, overrun), wake_ns)
 
     def log(self, topic: str, t_ns: int, payload: bytes) -> None:
         """Any topic of :data:`schema.TOPICS`, payload already encoded."""
@@ -749,3 +757,17 @@ if __name__ == "__main__":
         raise SystemExit(_writer_main(int(sys.argv[2])))
     print("usage: python -m rcbench.harness.recording.recorder --writer FD (spawned by Recorder.start)", file=sys.stderr)
     raise SystemExit(2)
+
+
+def _check_keyword_records() -> None:
+    """The keyword records pack their arguments in the layout's field order: a renamed or reordered field
+    must fail here, at import, not as a silently shifted column in every recording."""
+    import inspect
+
+    for method, layout in ((Recorder.cycle, rs.CONTROL_CYCLE), (Recorder.timing, rs.CONTROL_TIMING)):
+        params = tuple(inspect.signature(method).parameters)[1:]
+        if params != layout.names:
+            raise RuntimeError(f"Recorder.{method.__name__} arguments {params} != {layout.name} fields {layout.names}")
+
+
+_check_keyword_records()

@@ -131,14 +131,16 @@ def write_synthetic_run(recorder: Recorder, suite: Suite, opts: SyntheticOptions
                     sway = math.asin(max(-1.0, min(1.0, (m.x_r_m[k] - m.x_c_m[k]) / R)))
                     recorder.log("/plant/truth", wake, PLANT_TRUTH.pack(wake, x_r[k], -R, sway, 0.0, x_c[k],
                                                                        x_r[k], 1))
-                recorder.cycle(wake, cycle_no, float(m.t_s[k]), float(m.v_xd_mps[k]), float(m.v_ar_mps[k]),
-                               float(m.v_cmd_mps[k]), float(x_r[k]), float(x_r[k]), float(m.v_xr_mps[k]),
-                               float(force[k]), float(force[k]), float(m.v_ac_mps[k]), float(m.v_ac_mps[k]),
-                               float(x_c[k]), float(m.v_c_mps[k]), 0.001, 2, 0, 0)
+                recorder.cycle(t_ns=wake, cycle=cycle_no, trial_time_s=float(m.t_s[k]), v_xd_mps=float(m.v_xd_mps[k]),
+                               v_ar_mps=float(m.v_ar_mps[k]), v_cmd_mps=float(m.v_cmd_mps[k]), x_cmd_m=float(x_r[k]),
+                               x_r_m=float(x_r[k]), v_xr_mps=float(m.v_xr_mps[k]), force_N=float(force[k]),
+                               force_filtered_N=float(force[k]), v_ac_mps=float(m.v_ac_mps[k]),
+                               v_ac_sent_mps=float(m.v_ac_mps[k]), x_c_m=float(x_c[k]), v_c_mps=float(m.v_c_mps[k]),
+                               state_age_s=0.001, crane_state=2, crane_faults=0, supervisor=0)
                 wall_ns, cpu_ns = work(k)
                 clock.work(wall_ns, cpu_ns)
-                recorder.timing(cycle_no, w.scheduled_ns, wake, wall_ns, cpu_ns,
-                                cycle_overrun_flags(w, wall_ns, period_ns))
+                recorder.timing(cycle=cycle_no, scheduled_ns=w.scheduled_ns, wake_ns=wake, compute_ns=wall_ns,
+                                cpu_ns=cpu_ns, overrun=cycle_overrun_flags(w, wall_ns, period_ns))
                 cycle_no += 1 + w.missed
             t = max(t_start + len(m.t_s) * period_ns + period_ns, clock.t_ns)
             if opts.witness is not None:
@@ -252,9 +254,10 @@ class _RealStreams:
         if self.crane_cadence.due(k):
             self._crane_command(wake + 40_000, v_ac)
         age = (wake - self.last_state_ns) / 1e9 if self.last_state_ns else math.nan
-        rec.timing(k, wake - 8_000, wake, 180_000, 170_000, 0)
-        rec.cycle(wake, k, trial_t, v_xd, v_ar, v_cmd, x_r, x_r, v_xr, force, force, v_ac, v_ac, x_c, v_c, age,
-                  2, 0, 0)
+        rec.timing(cycle=k, scheduled_ns=wake - 8_000, wake_ns=wake, compute_ns=180_000, cpu_ns=170_000, overrun=0)
+        rec.cycle(t_ns=wake, cycle=k, trial_time_s=trial_t, v_xd_mps=v_xd, v_ar_mps=v_ar, v_cmd_mps=v_cmd, x_cmd_m=x_r,
+                  x_r_m=x_r, v_xr_mps=v_xr, force_N=force, force_filtered_N=force, v_ac_mps=v_ac, v_ac_sent_mps=v_ac,
+                  x_c_m=x_c, v_c_mps=v_c, state_age_s=age, crane_state=2, crane_faults=0, supervisor=0)
         self.cycle_no += 1
 
     def _due(self, name: str, t: int) -> bool:

@@ -112,5 +112,5 @@ def test_first_datagram_is_the_held_pose_through_the_supervisor(bench):
     values = struct.unpack("<6d", datagrams[0])
     assert values[:3] == pytest.approx((HOME_POSE.x_mm, HOME_POSE.y_mm, HOME_POSE.z_mm), abs=1e-6)
     cycles = rec.named("cycle")
-    assert len(cycles) == 1 and cycles[0][1][-1] == 0          # one control cycle, supervisor: running
+    assert len(cycles) == 1 and cycles[0][2]["supervisor"] == 0          # one control cycle, supervisor: running
     assert runtime.x_cmd_m == pytest.approx(HOME_POSE.x_mm / 1000.0, abs=1e-9)

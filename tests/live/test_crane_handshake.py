@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from test_crane_emulator import Bench
+from crane_bench import Bench
 
 from rcbench.emulators.faults import FaultSettings
 from rcbench.harness.live.crane_client import CraneClient

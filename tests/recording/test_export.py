@@ -24,8 +24,8 @@ N = 300
 
 
 def _cycle(k, t):
-    return (t, k, k * 0.004, 0.1, 0.01, 0.09, 0.4 + k * 1e-4, 0.4 + k * 1e-4, 0.09, 12.5 + k / 7, 12.0, 0.02, 0.02,
-            0.35, 0.019, 0.002, 2, 0, 0)
+    return dict(zip(rs.CONTROL_CYCLE.names, (t, k, k * 0.004, 0.1, 0.01, 0.09, 0.4 + k * 1e-4, 0.4 + k * 1e-4, 0.09,
+                                              12.5 + k / 7, 12.0, 0.02, 0.02, 0.35, 0.019, 0.002, 2, 0, 0)))
 
 
 @pytest.fixture(scope="module")
@@ -36,8 +36,8 @@ def recording(tmp_path_factory):
         t0 = time.monotonic_ns()
         for k in range(N):
             t = t0 + k * 4_000_000
-            rec.timing(k, t - 10_000, t, 150_000, 140_000, 0)
-            rec.cycle(*_cycle(k, t))
+            rec.timing(cycle=k, scheduled_ns=t - 10_000, wake_ns=t, compute_ns=150_000, cpu_ns=140_000, overrun=0)
+            rec.cycle(**_cycle(k, t))
             rec.udp_tx(t + 1000, 30002, struct.pack("<6d", 575.0 + k, 0, 397.0, 3.14, 0, 3.14))
             rec.can_tx(t + 2000, 0x120, crane.encode_command(k, -k, 0, True, k % 16))
             if k % 3 == 0:
@@ -82,7 +82,7 @@ def test_csv_has_every_topic_with_its_counts_and_values(recording, tmp_path):
         assert len(rows) == len(msgs) == int(index[topic]["rows"]), topic
         assert [int(r["log_time_ns"]) for r in rows] == [t for t, _ in msgs]
     cycles = _read_csv(tmp_path / "control.cycle.csv")
-    assert [float(r["force_N"]) for r in cycles] == [_cycle(k, 0)[9] for k in range(N)]   # exact round trip
+    assert [float(r["force_N"]) for r in cycles] == [_cycle(k, 0)["force_N"] for k in range(N)]   # exact round trip
     can_tx = _read_csv(tmp_path / "wire.can.tx.csv")
     assert [r["data_hex"] for r in can_tx] == [m[-8:].hex() for _, m in ref["/wire/can/tx"]]
     events = _read_csv(tmp_path / "events.csv")
@@ -98,7 +98,7 @@ def test_parquet_round_trip(recording, tmp_path):
         df = pd.read_parquet(tmp_path / f"{table_file_stem(topic)}.parquet")
         assert len(df) == len(msgs) and df["log_time_ns"].tolist() == [t for t, _ in msgs]
     cyc = pd.read_parquet(tmp_path / "control.cycle.parquet")
-    assert cyc["force_N"].tolist() == [_cycle(k, 0)[9] for k in range(N)]
+    assert cyc["force_N"].tolist() == [_cycle(k, 0)["force_N"] for k in range(N)]
     assert str(cyc["crane_state"].dtype) == "uint8"
 
 
@@ -151,7 +151,7 @@ def _write_mcap(path, status_schema: bytes, n=20):
         c_ev = w.register_channel("/events", "json", s_ev)
         for k in range(n):
             t = 1_000_000_000 + k * 4_000_000
-            w.add_message(c_cyc, log_time=t, publish_time=t, data=rs.CONTROL_CYCLE.pack(*_cycle(k, t)))
+            w.add_message(c_cyc, log_time=t, publish_time=t, data=rs.CONTROL_CYCLE.pack(*_cycle(k, t).values()))
             w.add_message(c_st, log_time=t + 1, publish_time=t + 1, data=OLD_STATUS.pack(t, 2.0, k % 16, 7.0, 1))
         w.add_message(c_ev, log_time=t, publish_time=t, data=rs.foxglove_log(t, "info", "hello", "test"))
         w.finish()

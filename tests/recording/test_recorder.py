@@ -22,8 +22,8 @@ CYCLE_FMT = "<qq" + "d" * 14 + "BBB"       # written out here on purpose: not ta
 
 
 def _cycle_values(k, t):
-    return (t, k, k * 0.004, 0.1, 0.01, 0.09, 0.4 + k * 1e-4, 0.4 + k * 1e-4, 0.09, 12.5, 12.0, 0.02, 0.02,
-            0.35, 0.019, 0.002, 2, 0, 0)
+    return dict(zip(rs.CONTROL_CYCLE.names, (t, k, k * 0.004, 0.1, 0.01, 0.09, 0.4 + k * 1e-4, 0.4 + k * 1e-4, 0.09, 12.5,
+                                              12.0, 0.02, 0.02, 0.35, 0.019, 0.002, 2, 0, 0)))
 
 
 def test_round_trip_independent_reader(tmp_path):
@@ -38,8 +38,8 @@ def test_round_trip_independent_reader(tmp_path):
         t = t0 + k * 4_000_000
         rec.udp_tx(t + 1000, 30002, pose)
         rec.can_tx(t + 2000, 0x101, bytes([k & 0xFF] * 8))
-        rec.timing(k, t - 10_000, t, 150_000, 140_000, 1 if k == 7 else 0)
-        rec.cycle(*_cycle_values(k, t))
+        rec.timing(cycle=k, scheduled_ns=t - 10_000, wake_ns=t, compute_ns=150_000, cpu_ns=140_000, overrun=1 if k == 7 else 0)
+        rec.cycle(**_cycle_values(k, t))
     rec.event("warning", "force high", force_N=80.5)
     rec.trial_end("A", {"stop_reason": None})
     stats = rec.close()
@@ -77,7 +77,7 @@ def test_round_trip_independent_reader(tmp_path):
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
         attachments = {a.name: a.data for a in reader.iter_attachments()}
     assert len(cycles) == 200
-    assert cycles[5][1] == _cycle_values(5, t0 + 5 * 4_000_000)
+    assert cycles[5][1] == tuple(_cycle_values(5, t0 + 5 * 4_000_000).values())
     offset = int(metadata["recording"]["monotonic_to_utc_offset_ns"])
     assert cycles[5][0] == t0 + 5 * 4_000_000 + offset               # log time = the cycle's t_ns, in UTC
     assert abs(offset - (time.time_ns() - time.monotonic_ns())) < 50_000_000
@@ -103,7 +103,7 @@ def test_sigkill_of_writer_keeps_all_but_the_last_second(tmp_path):
     deadline = time.monotonic() + 2.5
     k = 0
     while time.monotonic() < deadline:
-        rec.cycle(*_cycle_values(k, time.monotonic_ns()))
+        rec.cycle(**_cycle_values(k, time.monotonic_ns()))
         k += 1
         time.sleep(0.001)
     kill_ns = time.monotonic_ns()
@@ -111,7 +111,7 @@ def test_sigkill_of_writer_keeps_all_but_the_last_second(tmp_path):
     time.sleep(0.2)
     # the control side keeps going: no exception, drops counted
     for j in range(50):
-        rec.cycle(*_cycle_values(k + j, time.monotonic_ns()))
+        rec.cycle(**_cycle_values(k + j, time.monotonic_ns()))
     stats = rec.close()
     assert stats.frames_dropped >= 50
     # everything older than ~1 s before the kill is on disk, read by an independent streaming reader
@@ -138,6 +138,7 @@ def test_sigkill_of_harness_leaves_a_complete_file(tmp_path):
     path = tmp_path / "harness_killed.mcap"
     script = textwrap.dedent(f"""
         import time, sys
+        from rcbench.harness.recording import schema as rs
         from rcbench.harness.recording.recorder import Recorder
         rec = Recorder({str(path)!r}, None, {{}}, {{}})
         rec.start()
@@ -145,7 +146,7 @@ def test_sigkill_of_harness_leaves_a_complete_file(tmp_path):
         k = 0
         while True:
             t = time.monotonic_ns()
-            rec.cycle(t, k, 0.0, *([0.0] * 13), 0, 0, 0)
+            rec.cycle(**dict(zip(rs.CONTROL_CYCLE.names, (t, k, 0.0, *([0.0] * 13), 0, 0, 0))))
             k += 1
             time.sleep(0.002)
     """)
@@ -182,7 +183,7 @@ def test_full_pipe_drops_and_counts_without_blocking(tmp_path):
         worst = 0.0
         for k in range(5000):
             t0 = time.perf_counter()
-            rec.cycle(*_cycle_values(k, time.monotonic_ns()))
+            rec.cycle(**_cycle_values(k, time.monotonic_ns()))
             worst = max(worst, time.perf_counter() - t0)
         assert rec.dropped > 0
         assert worst < 0.05          # never blocked (a generous bound: no write ever waits for the writer)
@@ -284,7 +285,7 @@ def test_decoded_channels_beside_the_raw_records(tmp_path):
         rec.udp_tx(t + 1000, 30002, struct.pack("<6d", 575.0, 0.5, 397.5, 3.1, 0.0, 3.1))
         rec.can_tx(t + 2000, 0x120, command)
         rec.can_rx(t + 3000, 0x121, crane.encode_status(status))
-        rec.cycle(*_cycle_values(k, t))
+        rec.cycle(**_cycle_values(k, t))
     rec.can_rx(t0, 0x121, command[:7] + bytes([command[7] ^ 0xFF]))   # bad CRC: decoded, crc_ok = 0
     rec.event("info", "hello")
     stats = rec.close()
@@ -344,7 +345,7 @@ def test_live_server_serves_the_recorded_channels_on_loopback(tmp_path):
         port = int(rec.live_url.rsplit(":", 1)[1])
         assert rec.live_url.startswith("ws://127.0.0.1:") and _listening_addresses(port) == {"127.0.0.1"}
         t0 = time.monotonic_ns()
-        rec.cycle(*_cycle_values(0, t0))
+        rec.cycle(**_cycle_values(0, t0))
         rec.flush()
         ws = WsClient(port)
         assert ws.status.startswith("HTTP/1.1 101")
@@ -362,7 +363,7 @@ def test_live_server_serves_the_recorded_channels_on_loopback(tmp_path):
         time.sleep(0.3)
         sent = [_cycle_values(k, t0 + k * 4_000_000) for k in range(1, 30)]
         for values in sent:
-            rec.cycle(*values)
+            rec.cycle(**values)
         rec.flush()
         got = None
         while got is None and time.monotonic() < deadline:
@@ -370,7 +371,7 @@ def test_live_server_serves_the_recorded_channels_on_loopback(tmp_path):
             if op == 2 and data[0] == 1:
                 sub, log_time = struct.unpack_from("<IQ", data, 1)
                 got = (sub, log_time, struct.unpack(CYCLE_FMT, data[13:]))
-        assert got is not None and got[0] == 7 and got[2] in sent
+        assert got is not None and got[0] == 7 and got[2] in [tuple(v.values()) for v in sent]
         assert abs(got[1] - time.time_ns()) < 60e9                    # UTC log time
     finally:
         rec.close()

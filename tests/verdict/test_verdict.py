@@ -178,9 +178,11 @@ def _stopped_before_the_trial(tmp_path: Path, witness) -> "SuiteResult":
             rec.log(WITNESS_TOPIC, r["t_ns"], json.dumps(r).encode())
         for k in range(200):
             t = t_stop - (199 - k) * P_NS
-            rec.cycle(t, k, k * 0.004, 0.0, 0.0, -0.05, 0.5, 0.5, -0.05, 0.0, 0.0, 0.0, 0.0, 0.45, 0.0, 0.001, 2, 0,
-                      int(StopCode.CRANE_FAULT) if k == 199 else 0)
-            rec.timing(k, t, t, 100_000, 90_000, 0)
+            rec.cycle(t_ns=t, cycle=k, trial_time_s=k * 0.004, v_xd_mps=0.0, v_ar_mps=0.0, v_cmd_mps=-0.05, x_cmd_m=0.5,
+                      x_r_m=0.5, v_xr_mps=-0.05, force_N=0.0, force_filtered_N=0.0, v_ac_mps=0.0, v_ac_sent_mps=0.0,
+                      x_c_m=0.45, v_c_mps=0.0, state_age_s=0.001, crane_state=2, crane_faults=0,
+                      supervisor=int(StopCode.CRANE_FAULT) if k == 199 else 0)
+            rec.timing(cycle=k, scheduled_ns=t, wake_ns=t, compute_ns=100_000, cpu_ns=90_000, overrun=0)
         rec.event("error", "move to start: supervisor stop: crane PLC reports fault(s) WATCHDOG", stop_code=7)
     return analyze(load_recording(path))
 
