@@ -20,9 +20,10 @@ import os
 import random
 import select
 import signal
+import sys
 import time
 from abc import ABC, abstractmethod
-from typing import Any
+from typing import Any, Callable
 
 from rcbench.protocols.backplane import TELEMETRY_BATCH_S, BackplaneConfig, SampleBatch, open_session
 from rcbench.emulators.faults import FaultSettings
@@ -51,6 +52,24 @@ def decode_json_object(payload: bytes, what: str) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise ValueError(f"{what} must be a JSON object, got {type(value).__name__}")
     return value
+
+
+def process_main(argv: list[str] | None, parser, run: Callable[[Any], int], name: str,
+                 errors: tuple[type[BaseException], ...] = (ValueError, OSError), logs: bool = True) -> int:
+    """The ``main`` of an emulator process or an emulator command: parse ``argv``, log to stderr (``logs``;
+    ``-v``: debug), run; an expected error -- a bad configuration, a port or a CAN channel that cannot be
+    opened -- is one line naming ``name`` and exit 2, never a traceback."""
+    if logs:
+        parser.add_argument("-v", "--verbose", action="store_true", help="log debug output")
+    args = parser.parse_args(argv)
+    if logs:
+        logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                            format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    try:
+        return run(args)
+    except errors as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
+        return 2
 
 
 class Emulator(ABC):

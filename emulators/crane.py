@@ -50,10 +50,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import math
 import random
-import sys
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
 from importlib.resources import files
@@ -62,7 +60,7 @@ from typing import Any
 
 from rcbench.validate import check_finite, check_positive
 from rcbench.tomlfile import ConfigError, loads_toml, no_unknown, read_toml, table
-from rcbench.emulators.base import Emulator
+from rcbench.emulators.base import Emulator, process_main
 from rcbench.emulators.faults import FaultSettings, WireFaults, add_fault_arguments, faults_from_args
 from rcbench.protocols import crane as proto
 from rcbench.protocols.backplane import (DEFAULT_BASE_PORT, DEFAULT_BENCH, DRIVE_SETPOINT, TROLLEY_POSITION,
@@ -970,23 +968,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m rcbench.emulators.crane",
-                                     description="crane PLC emulator (CAN velocity interface of crane.dbc)")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log debug output")
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
     import can
 
-    try:
-        return run(args)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"crane emulator: error: {exc}", file=sys.stderr, flush=True)
-        return 2
-    except (OSError, can.CanError) as exc:    # e.g. socketcan interface absent
-        print(f"crane emulator: cannot open CAN channel: {exc}", file=sys.stderr, flush=True)
-        return 2
+    parser = argparse.ArgumentParser(prog="python -m rcbench.emulators.crane",
+                                     description="crane PLC emulator (CAN velocity interface of crane.dbc)")
+    add_arguments(parser)
+    # OSError, CanError: e.g. a socketcan interface that is absent
+    return process_main(argv, parser, run, "crane emulator", errors=(ValueError, OSError, can.CanError))
 
 
 if __name__ == "__main__":

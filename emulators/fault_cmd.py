@@ -21,6 +21,7 @@ import time
 from dataclasses import fields
 from typing import Any
 
+from rcbench.emulators.base import process_main
 from rcbench.emulators.faults import FaultSettings
 from rcbench.protocols.backplane import (
     DEFAULT_BASE_PORT, DEFAULT_BENCH, EMULATOR_ALIASES as ALIASES, EMULATOR_NAMES, BackplaneConfig, open_session,
@@ -160,11 +161,7 @@ def _is_alive(session, key: str, timeout_s: float) -> bool:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="rcbench fault", description=__doc__.splitlines()[0])
     add_arguments(parser)
-    try:
-        return run(parser.parse_args(argv))
-    except ValueError as exc:
-        print(f"rcbench fault: error: {exc}", file=sys.stderr)
-        return 2
+    return process_main(argv, parser, run, "rcbench fault", errors=(ValueError,), logs=False)
 
 
 if __name__ == "__main__":

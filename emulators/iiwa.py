@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import math
 import socket
 import sys
@@ -62,7 +61,7 @@ import numpy as np
 from rcbench.controllers import kinematics as kin
 from rcbench.tomlfile import ConfigError, no_unknown, read_toml
 from rcbench.validate import check_ipv4
-from rcbench.emulators.base import Emulator
+from rcbench.emulators.base import Emulator, process_main
 from rcbench.emulators.faults import FaultSettings, ForceFaults, WireFaults, add_fault_arguments, faults_from_args
 from rcbench.protocols.timestamps import enable_kernel_timestamps, recvfrom_stamped
 from rcbench.protocols.backplane import (ARM_SETPOINT, WIRE_EVENT, WORLD_MEASUREMENT, BackplaneConfig,
@@ -895,16 +894,8 @@ def run(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m rcbench.emulators.iiwa",
                                      description="KUKA LBR iiwa emulator (Simulink-iiwa Cartesian interface)")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log debug output")
     add_arguments(parser)
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
-    try:
-        return run(args)
-    except (ValueError, OSError) as exc:   # bad configuration, port in use, missing file
-        print(f"iiwa emulator: error: {exc}", file=sys.stderr)
-        return 2
+    return process_main(argv, parser, run, "iiwa emulator")     # bad configuration, port in use, missing file
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
+from rcbench.emulators.base import process_main
 from rcbench.emulators.faults import add_fault_arguments, faults_from_args
 from rcbench.protocols.canbus import parse_channel_spec
 from rcbench.protocols.backplane import (
@@ -373,11 +374,7 @@ def run(args: argparse.Namespace,
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="rcbench emulate", description=__doc__.splitlines()[0])
     add_arguments(parser)
-    try:
-        return run(parser.parse_args(argv))
-    except ValueError as exc:
-        print(f"rcbench emulate: error: {exc}", file=sys.stderr)
-        return 2
+    return process_main(argv, parser, run, "rcbench emulate", errors=(ValueError,), logs=False)
 
 
 if __name__ == "__main__":

@@ -36,9 +36,7 @@ appears (and re-aligns the payload then).
 from __future__ import annotations
 
 import argparse
-import logging
 import math
-import sys
 from collections import deque
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -48,7 +46,7 @@ import numpy as np
 
 from rcbench.controllers import kinematics as kin
 from rcbench.controllers.plant import CONTACT_MODES, DynamicPendulum, PendulumParams
-from rcbench.emulators.base import Emulator, clip, decode_json_object
+from rcbench.emulators.base import Emulator, clip, decode_json_object, process_main
 from rcbench.tomlfile import ConfigError, no_unknown, read_toml, table
 from rcbench.emulators.faults import FaultSettings, add_fault_arguments, faults_from_args
 from rcbench.protocols.backplane import (
@@ -549,19 +547,16 @@ def build_from_args(args: argparse.Namespace) -> WorldEmulator:
     return WorldEmulator(backplane, config_from_args(args), faults_from_args(args), seed=args.seed)
 
 
+def run(args: argparse.Namespace) -> int:
+    emulator = build_from_args(args)
+    emulator.install_signal_handlers()
+    return emulator.run(duration_s=args.duration_s)
+
+
 def main(argv: list[str] | None = None, prog: str = "python -m rcbench.emulators.world") -> int:
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     add_arguments(parser)
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
-    try:
-        emulator = build_from_args(args)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"world: error: {exc}", file=sys.stderr)
-        return 2
-    emulator.install_signal_handlers()
-    return emulator.run(duration_s=args.duration_s)
+    return process_main(argv, parser, run, "world")
 
 
 if __name__ == "__main__":
