@@ -19,6 +19,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -35,8 +36,8 @@ CAN = bytes(8)
 
 
 def _cycle_values(k, t):
-    return dict(zip(rs.CONTROL_CYCLE.names,
-                    (t, k, k * 0.001, 0.1, 0.01, 0.09, 0.4, 0.4, 0.09, 12.5, 12.0, 0.02, 0.02, 0.35, 0.019, 0.002, 2, 0, 0)))
+    """A control-cycle sample in the layout's field order (the baseline packs it as it is)."""
+    return (t, k, k * 0.001, 0.1, 0.01, 0.09, 0.4, 0.4, 0.09, 12.5, 12.0, 0.02, 0.02, 0.35, 0.019, 0.002, 2, 0, 0)
 
 
 def _wait(deadline_ns: int, spin: bool) -> None:
@@ -75,27 +76,40 @@ class _LoopWork:
         self.state.unpack(STATE)
 
 
-def run_recorder(path: Path, cycles: int, period_s: float, spin: bool = True) -> np.ndarray:
-    rec = Recorder(path, None, {}, {})
-    rec.start()
+def _timed_loop(cycles: int, period_s: float, spin: bool, record: Callable[[int, int], None]) -> np.ndarray:
+    """The control loop's shape: wait for the deadline, do the loop's own work, then ``record(k, t_ns)``;
+    returns what each ``record`` cost (ns).  Both writers below run in exactly this loop."""
     cost = np.empty(cycles)
     period_ns = int(period_s * 1e9)
     deadline = time.monotonic_ns()
     work = _LoopWork()
+    for k in range(cycles):
+        deadline += period_ns
+        _wait(deadline, spin)
+        work()
+        t = time.monotonic_ns()
+        t0 = time.perf_counter_ns()
+        record(k, t)
+        cost[k] = time.perf_counter_ns() - t0
+    return cost
+
+
+def run_recorder(path: Path, cycles: int, period_s: float, spin: bool = True) -> np.ndarray:
+    rec = Recorder(path, None, {}, {})
+    rec.start()
+
+    def record(k: int, t: int) -> None:
+        rec.udp_rx(t, 30008, STATE)
+        rec.udp_tx(t, 30002, POSE)
+        if k % 10 == 0:
+            rec.can_tx(t, 0x101, CAN)
+        rec.timing(cycle=k, scheduled_ns=t, wake_ns=t, compute_ns=100_000, cpu_ns=90_000, overrun=0)
+        rec.cycle(t_ns=t, cycle=k, trial_time_s=k * 0.001, v_xd_mps=0.1, v_ar_mps=0.01, v_cmd_mps=0.09, x_cmd_m=0.4,
+                  x_r_m=0.4, v_xr_mps=0.09, force_N=12.5, force_filtered_N=12.0, v_ac_mps=0.02, v_ac_sent_mps=0.02,
+                  x_c_m=0.35, v_c_mps=0.019, state_age_s=0.002, crane_state=2, crane_faults=0, supervisor=0)   # as the loop
+
     try:
-        for k in range(cycles):
-            deadline += period_ns
-            _wait(deadline, spin)
-            work()
-            t = time.monotonic_ns()
-            t0 = time.perf_counter_ns()
-            rec.udp_rx(t, 30008, STATE)
-            rec.udp_tx(t, 30002, POSE)
-            if k % 10 == 0:
-                rec.can_tx(t, 0x101, CAN)
-            rec.timing(cycle=k, scheduled_ns=t, wake_ns=t, compute_ns=100_000, cpu_ns=90_000, overrun=0)
-            rec.cycle(**_cycle_values(k, t))
-            cost[k] = time.perf_counter_ns() - t0
+        cost = _timed_loop(cycles, period_s, spin, record)
     finally:
         stats = rec.close()
     log(f"  recorder: sent {stats.frames_sent}, dropped {stats.frames_dropped}, written {stats.messages_written}")
@@ -114,27 +128,20 @@ def run_baseline(path: Path, cycles: int, period_s: float, spin: bool = True) ->
         t = rs.TOPIC_BY_NAME[name]
         sid = w.register_schema(t.schema_name, t.schema_encoding, t.schema_bytes)
         ids[name] = w.register_channel(name, t.message_encoding, sid)
-    cost = np.empty(cycles)
-    last_flush = time.monotonic()
-    period_ns = int(period_s * 1e9)
-    deadline = time.monotonic_ns()
-    work = _LoopWork()
-    for k in range(cycles):
-        deadline += period_ns
-        _wait(deadline, spin)
-        work()
-        t = time.monotonic_ns()
-        t0 = time.perf_counter_ns()
+    last_flush = [time.monotonic()]
+
+    def record(k: int, t: int) -> None:
         w.add_message(ids["/wire/udp/rx"], t, rs.encode_wire(t, 30008, payload_digest(STATE), STATE), t)
         w.add_message(ids["/wire/udp/tx"], t, rs.encode_wire(t, 30002, payload_digest(POSE), POSE), t)
         if k % 10 == 0:
             w.add_message(ids["/wire/can/tx"], t, rs.encode_wire(t, 0x101, payload_digest(CAN), CAN), t)
         w.add_message(ids["/control/timing"], t, rs.CONTROL_TIMING.pack(k, t, t, 100_000, 90_000, 0), t)
         w.add_message(ids["/control/cycle"], t, rs.CONTROL_CYCLE.pack(*_cycle_values(k, t)), t)
-        if time.monotonic() - last_flush >= 0.5:      # the same 0.5 s durability as the recorder
+        if time.monotonic() - last_flush[0] >= 0.5:      # the same 0.5 s durability as the recorder
             w.flush()
-            last_flush = time.monotonic()
-        cost[k] = time.perf_counter_ns() - t0
+            last_flush[0] = time.monotonic()
+
+    cost = _timed_loop(cycles, period_s, spin, record)
     w.finish()
     f.close()
     return cost
