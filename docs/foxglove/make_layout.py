@@ -1,5 +1,10 @@
-"""Writes docs/foxglove/rcbench.json, the Foxglove layout for rcbench recordings (and --live), with the
-Foxglove SDK's own layout types (``foxglove.layouts``): run ``.venv/bin/python docs/foxglove/make_layout.py``.
+"""Writes the Foxglove layouts for rcbench recordings (and --live): run ``.venv/bin/python docs/foxglove/make_layout.py``.
+
+- ``rcbench.json``: the layout in the Foxglove SDK's own layout types (``foxglove.layouts``), for the
+  Foxglove app;
+- ``rcbench-lichtblick.json``: the same layout in the format Lichtblick (the open-source fork of Foxglove
+  Studio 1.87) and Foxglove Studio 1.x import -- ``configById`` and a react-mosaic ``layout`` tree; the panel
+  configurations are the same objects.  The README's screenshot is this file opened in Lichtblick 1.19.
 
 Left: the paper's Fig. 9 — robot velocity, contact force, crane velocity.  Right: the 3D scene (trolley,
 rope, payload, flange, force arrow), the loop timing and positions, the event log (UTC)."""
@@ -11,6 +16,9 @@ from pathlib import Path
 import foxglove.layouts as fl
 
 OUT = Path(__file__).with_name("rcbench.json")
+OUT_CLASSIC = Path(__file__).with_name("rcbench-lichtblick.json")
+#: SDK panel types -> the panel ids of the classic format
+CLASSIC_PANEL_TYPES = {"ThreeDee": "3D", "Log": "RosOut"}
 
 
 def plot(title: str, y_label: str, *series: tuple[str, str, str]) -> fl.PlotPanel:
@@ -40,7 +48,9 @@ def layout() -> fl.Layout:
     scene = fl.ThreeDeePanel(title="3D: trolley, rope, payload, flange, force", config=fl.ThreeDeeConfig(
         follow_tf="world", follow_mode="follow-none",
         camera_state=fl.ThreeDeeCameraState(distance=3.0, perspective=True, phi=70.0, theta_offset=20.0,
-                                            target=(0.5, 0.0, 1.0), target_offset=(0.0, 0.0, 0.0),
+                                            # with follow-none the camera looks at target_offset (the
+                                            # trolley's rail, 1 m up, above the payload), not at target
+                                            target=(0.0, 0.0, 0.0), target_offset=(0.5, 0.0, 1.0),
                                             target_orientation=(0.0, 0.0, 0.0, 1.0), fovy=45.0, near=0.01,
                                             far=1000.0),
         topics={"/scene/entities": fl.BaseRendererSceneUpdateTopicSettings(visible=True)},
@@ -64,6 +74,37 @@ def render() -> str:
     return json.dumps(json.loads(layout().to_json()), indent=2) + "\n"
 
 
+def render_classic() -> str:
+    """The classic format: every panel's config under an id ``Type!rcbN``, the splits as a binary mosaic tree
+    whose ``splitPercentage`` keeps the SDK's proportions."""
+    import json
+
+    config_by_id: dict[str, dict] = {}
+
+    def node(content: dict):
+        if content["type"] == "panel":
+            panel_id = f"{CLASSIC_PANEL_TYPES.get(content['panelType'], content['panelType'])}!rcb{len(config_by_id) + 1}"
+            config = dict(content.get("config", {}))
+            if content.get("title"):                 # the title key of Foxglove Studio, and of Lichtblick
+                config["foxglovePanelTitle"] = config["lichtblickPanelTitle"] = content["title"]
+            config_by_id[panel_id] = config
+            return panel_id
+        return split(content["direction"], content["items"])
+
+    def split(direction: str, items: list[dict]):
+        if len(items) == 1:
+            return node(items[0]["content"])
+        total = sum(item.get("proportion", 1) for item in items)
+        first = node(items[0]["content"])
+        return {"direction": direction, "first": first, "second": split(direction, items[1:]),
+                "splitPercentage": 100.0 * items[0].get("proportion", 1) / total}
+
+    tree = node(json.loads(layout().to_json())["content"])
+    return json.dumps({"configById": config_by_id, "globalVariables": {}, "userNodes": {},
+                       "playbackConfig": {"speed": 1}, "layout": tree}, indent=2) + "\n"
+
+
 if __name__ == "__main__":
     OUT.write_text(render())
-    print(f"wrote {OUT}")
+    OUT_CLASSIC.write_text(render_classic())
+    print(f"wrote {OUT}, {OUT_CLASSIC}")

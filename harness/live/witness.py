@@ -105,7 +105,9 @@ def late_intervals(records: list[dict], a_ns: int, b_ns: int) -> dict[int, list[
     """Per CPU: the canary's late intervals [deadline, wake] clipped to [a_ns, b_ns], sorted."""
     out: dict[int, list[tuple[int, int]]] = {}
     for r in records:
-        for cpu, s, e in r.get("late", []):
+        for item in r.get("late", []):
+            # {cpu, deadline_ns, wake_ns}; recordings before 2026-12-22 hold [cpu, deadline_ns, wake_ns]
+            cpu, s, e = (item["cpu"], item["deadline_ns"], item["wake_ns"]) if isinstance(item, dict) else item
             s, e = max(int(s), a_ns), min(int(e), b_ns)
             if s < e:
                 out.setdefault(int(cpu), []).append((s, e))
@@ -350,7 +352,7 @@ def _sampler_main(fd: int, pids: dict[str, "int | str"], sample_hz: float, canar
                    "canaries": {"cpus": canaries.cpus, "rt": canaries.all_rt, "dropped": dropped}}
             n_late = min(len(pending), MAX_LATE_PER_MESSAGE)
             while True:                          # an atomic pipe write: fewer late intervals until it fits
-                msg["late"] = pending[:n_late]
+                msg["late"] = [{"cpu": c, "deadline_ns": s, "wake_ns": e} for c, s, e in pending[:n_late]]
                 payload = json.dumps(msg, separators=(",", ":")).encode()
                 frame = _HEADER.pack(len(payload) + 10, tid, t_ns) + payload
                 if len(frame) <= PIPE_BUF or n_late == 0:

@@ -97,7 +97,7 @@ TRIAL_SCHEMA = {
 WITNESS_SCHEMA = {
     "title": "rcbench.Witness", "type": "object",
     "description": "Bench-health witness sample (harness/live/witness.py): cumulative per-CPU steal ticks, per-process "
-                   "and per-thread run-queue wait (ns), and the canaries' late wake-ups [cpu, deadline_ns, wake_ns] since the last sample",
+                   "and per-thread run-queue wait (ns), and the canaries' late wake-ups {cpu, deadline_ns, wake_ns} since the last sample",
     "properties": {"t_ns": {"type": "integer"}, "tick_ns": {"type": "integer"},
                    "steal_ticks": {"type": "array", "items": {"type": "integer"}},
                    "runq_ns": {"type": "object", "additionalProperties": {"type": "integer"}},
@@ -105,7 +105,9 @@ WITNESS_SCHEMA = {
                                       "cumulative run-queue wait (ns) of each live thread",
                                       "additionalProperties": {"type": "object",
                                                                "additionalProperties": {"type": "integer"}}},
-                   "late": {"type": "array", "items": {"type": "array", "items": {"type": "integer"}}},
+                   # objects, not [cpu, s, e] triples: Foxglove's JSON-schema reader takes no arrays of arrays
+                   "late": {"type": "array", "items": {"type": "object", "properties": {
+                       "cpu": {"type": "integer"}, "deadline_ns": {"type": "integer"}, "wake_ns": {"type": "integer"}}}},
                    "canaries": {"type": "object"}},
 }
 STATUS_SCHEMA = {"title": "rcbench.Status", "type": "object",

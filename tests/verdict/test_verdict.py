@@ -48,7 +48,8 @@ def scripted_witness(steal_at: tuple[tuple[int, int], ...] = (), runq_at: tuple[
             due = [x for x in late if x[2] <= t]
             late = [x for x in late if x[2] > t]
             out.append({"t_ns": t, "tick_ns": TICK_NS, "steal_ticks": [steal, 0],
-                        "runq_ns": {"harness": 0, "iiwa": runq}, "late": due,
+                        "runq_ns": {"harness": 0, "iiwa": runq},
+                        "late": [{"cpu": c, "deadline_ns": s, "wake_ns": e} for c, s, e in due],
                         "canaries": {"cpus": [0, 1], "rt": True}})
         return out
     return records
@@ -265,10 +266,13 @@ def test_wake_error_counts_the_deadlines_the_loop_slept_through_not_its_own_over
     assert (loop.wake_error_ns / MS).tolist() == [10, 0]          # the wake-ups it slept for; skips are overruns
 
 
-def test_canaries_late_together_is_the_intersection_across_cpus():
+@pytest.mark.parametrize("as_written", [lambda c, s, e: {"cpu": c, "deadline_ns": s, "wake_ns": e},
+                                        lambda c, s, e: [c, s, e]],       # recordings before 2026-12-22
+                         ids=["objects", "triples"])
+def test_canaries_late_together_is_the_intersection_across_cpus(as_written):
     assert _intersect([(0, 10), (20, 30)], [(5, 25)]) == [(5, 10), (20, 25)]
     recs = [{"t_ns": t, "tick_ns": TICK_NS, "steal_ticks": [0, 0], "runq_ns": {}, "canaries": {"cpus": [0, 1], "rt": True},
-             "late": [[0, 100 * MS, 107 * MS], [1, 103 * MS, 110 * MS]] if t == 120 * MS else []}
+             "late": [as_written(0, 100 * MS, 107 * MS), as_written(1, 103 * MS, 110 * MS)] if t == 120 * MS else []}
             for t in range(0, 300 * MS, 10 * MS)]
     value, note = witness_criteria(recs, 0, 300 * MS, 100 * MS)["witness_canary_ms"]
     assert value == pytest.approx(4.0) and "cpu0 7.00 ms" in note
