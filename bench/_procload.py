@@ -99,9 +99,9 @@ class ProcessLoad:
     @property
     def name(self) -> str:
         """A short name: the emulator or recorder module, else the program."""
-        m = re.search(r"rcbench\.(emulators|harness)\.(\w+)", self.command)
-        if m:
-            return m.group(2)
+        m = re.search(r"rcbench\.(?:emulators|harness)(?:\.\w+)*\.(\w+)", self.command)   # the module's own name
+        if m:                                   # (rcbench.harness.recording.recorder -> recorder)
+            return m.group(1)
         return "harness" if "rcbench" in self.command else self.command.split(" ")[0].rsplit("/", 1)[-1]
 
 
