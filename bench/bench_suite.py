@@ -87,11 +87,11 @@ def child_main(cost_path: str, argv: list[str]) -> int:
     per_cycle = array("q")
 
     def timed(fn, closes_cycle: bool = False):
-        def wrapper(self, *args):
+        def wrapper(self, *args, **kwargs):          # (cycle and timing take keywords only)
             if threading.get_ident() != control_thread:
-                return fn(self, *args)
+                return fn(self, *args, **kwargs)
             t0 = perf_counter_ns()
-            fn(self, *args)
+            fn(self, *args, **kwargs)
             pending[0] += perf_counter_ns() - t0
             if closes_cycle:
                 per_cycle.append(pending[0])
