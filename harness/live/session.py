@@ -130,7 +130,8 @@ class SuiteBench:
                        "robot_kinematics": target.setup.kinematics.describe(), "crane_robot_x": str(target.setup.robot_x)},
         })
         self.recorder = Recorder(self.recording_path, self.backplane, metadata,
-                                 default_attachments(suite.source_text), live_port=args.live)
+                                 default_attachments(suite.source_text), live_port=args.live,
+                                 rope_m=suite.environment.rope_m)
         self.recorder.start()
         setup = target.setup
         self.iiwa = IiwaClient((target.robot_ip, target.robot_port), (target.pc_ip, target.pc_port),

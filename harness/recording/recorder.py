@@ -42,6 +42,7 @@ from typing import Any
 from rcbench.harness.recording import schema as rs
 from rcbench.harness.recording.decode import Decoder, log_with_utc
 from rcbench.protocols.backplane import BackplaneConfig, payload_digest
+from rcbench.validate import check_positive
 
 log = logging.getLogger("rcbench.harness.recording.recorder")
 
@@ -137,11 +138,12 @@ class Recorder:
     def __init__(self, path: str | Path, backplane: BackplaneConfig | None = None,
                  metadata: dict[str, dict[str, str]] | None = None, attachments: dict[str, bytes] | None = None,
                  *, flush_period_s: float = 0.5, pipe_size: int = 1 << 20, lossless: bool = False,
-                 live_port: int | None = None) -> None:
+                 live_port: int | None = None, rope_m: float = 0.5) -> None:
         """``lossless``: wait for the writer instead of dropping when the pipe is full — for offline
         producers (simulation, tests, benchmarks), never for a real-time loop.  ``live_port``: also serve
         every channel to the Foxglove app over its WebSocket protocol on 127.0.0.1:PORT (0 = any free port;
-        :attr:`live_url` tells which), from the writer process."""
+        :attr:`live_url` tells which), from the writer process.  ``rope_m``: the payload's rope, for the
+        3D scene (the suite's environment)."""
         if not (0.0 < flush_period_s <= 1.0):
             raise ValueError(f"flush_period_s must be in (0, 1] s (design.md §7: on disk at least once a second), "
                              f"got {flush_period_s}")
@@ -153,6 +155,7 @@ class Recorder:
         self.lossless = lossless
         self.pipe_size = pipe_size
         self.live_port = live_port
+        self.rope_m = check_positive("rope_m", rope_m)
         self.live_url: str | None = None
         self.stats = RecorderStats(str(self.path))
         self._proc: subprocess.Popen | None = None
@@ -179,6 +182,7 @@ class Recorder:
         os.set_blocking(write_fd, False)
         config = {
             "path": str(self.path), "flush_period_s": self.flush_period_s, "live_port": self.live_port,
+            "rope_m": self.rope_m,
             "backplane": None if self.backplane is None else {
                 "bench": self.backplane.bench, "base_port": self.backplane.base_port,
                 "host": self.backplane.host, "router": self.backplane.router},
@@ -409,19 +413,6 @@ class Recorder:
 # The writer process
 # ====================================================================================================
 
-def _rope_m(attachments_b64: dict[str, str], default: float = 0.5) -> float:
-    """The suite's rope length (for the 3D scene), from the attached suite TOML."""
-    raw = attachments_b64.get(rs.SUITE_ATTACHMENT)
-    if raw is None:
-        return default
-    try:
-        from rcbench.harness.verdict.suite import parse_suite
-
-        return float(parse_suite(base64.b64decode(raw).decode()).environment.rope_m)
-    except Exception:        # a suite the writer cannot read still records
-        return default
-
-
 def monotonic_to_utc_offset_ns(samples: int = 16) -> tuple[int, int]:
     """(CLOCK_REALTIME - CLOCK_MONOTONIC in ns, uncertainty in ns): the tightest of ``samples`` bracketed reads."""
     best = None
@@ -487,7 +478,7 @@ class _Writer:
         self.zenoh_samples = 0
         self.zenoh_mismatched = 0
         self.clock = WallClock()
-        self.decoder = Decoder(_rope_m(config.get("attachments") or {}))
+        self.decoder = Decoder(float(config.get("rope_m", 0.5)))
         self.decode_errors = 0
         self.live = _Live(int(config["live_port"])) if config.get("live_port") is not None else None
         bp = config.get("backplane")
