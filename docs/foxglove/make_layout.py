@@ -47,6 +47,8 @@ def layout() -> fl.Layout:
              ("/control/cycle.v_c_mps", "v_c measured", "#9467bd")))
     scene = fl.ThreeDeePanel(title="3D: trolley, rope, payload, flange, force", config=fl.ThreeDeeConfig(
         follow_tf="world", follow_mode="follow-none",
+        # small frame labels: at the default size "flange" and "payload" cover the trolley
+        scene=fl.BaseRendererSceneSettings(transforms=fl.BaseRendererTransforms(label_size=0.05, axis_size=0.1)),
         camera_state=fl.ThreeDeeCameraState(distance=3.0, perspective=True, phi=70.0, theta_offset=20.0,
                                             # with follow-none the camera looks at target_offset (the
                                             # trolley's rail, 1 m up, above the payload), not at target
