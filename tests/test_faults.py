@@ -281,9 +281,9 @@ def run_checked(tmp_path: Path, slot: Slot, check: Callable[[Run], None], *extra
 
 def _wait_for_trial_start(path: Path, proc: subprocess.Popen, timeout_s: float) -> bool:
     """True once the recording holds a trial start record; False if the run ended without one."""
-    analysis_log = logging.getLogger("rcbench.harness.verdict.analysis")
-    level = analysis_log.level
-    analysis_log.setLevel(logging.ERROR)        # every poll would warn that the file is not finished yet
+    reader_log = logging.getLogger("rcbench.harness.recording.reader")
+    level = reader_log.level
+    reader_log.setLevel(logging.ERROR)          # every poll would warn that the file is not finished yet
     try:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -297,7 +297,7 @@ def _wait_for_trial_start(path: Path, proc: subprocess.Popen, timeout_s: float) 
                 return False
             time.sleep(0.1)
     finally:
-        analysis_log.setLevel(level)
+        reader_log.setLevel(level)
     raise TimeoutError(f"no trial started in {path} within {timeout_s} s")
 
 
@@ -501,7 +501,13 @@ def test_udp_loss_stops_exactly_when_the_state_gap_exceeds_the_timeout(tmp_path,
         # each direction's rate is judged where its samples can tell it from zero (the stock state stream
         # has ~220 datagrams a run: enough for 5 and 20 %, not for 1 %, which the ~1800 commands tell)
         judged.append(judge_rate(float(lost.mean()) if len(distinct) else 0.0, p, len(distinct), "command loss"))
-        assert any(judged), f"neither direction has the samples to tell {p} from zero ({len(tx)}, {len(distinct)})"
+        counts = f"{len(tx)} states, {len(distinct)} distinct commands"
+        if profile == "fast":       # never stops: ~2000 draws a direction
+            assert all(judged), f"a direction without the draws to tell {p} from zero ({counts})"
+        elif not len(run.stops()):
+            assert any(judged), f"neither direction has the draws to tell {p} from zero ({counts})"
+        # else: a run the supervisor stopped before either direction had the draws (20 %, stock: two states
+        # in a row are lost after ~30 on average; (1 - p)^n < 1e-4 needs n > 41) claims its stop, below
         run.marks.update(state_loss=float(dropped.mean()), n_states=len(tx),
                          command_loss=float(lost.mean()) if len(distinct) else None, n_commands=len(distinct))
 

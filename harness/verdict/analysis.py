@@ -23,6 +23,7 @@ import numpy as np
 
 from rcbench.harness.recording import schema as rs
 from rcbench.harness.recording.reader import Recording, RecordingError, load_recording
+from rcbench.harness.recording.reader import log as reader_log
 from rcbench.harness.live.witness import WITNESS_TOPIC, witness_criteria
 from rcbench.harness.verdict.suite import CRITERIA, CriterionKind, Limit, Suite, SuiteError, TrialSpec, parse_suite
 
@@ -748,12 +749,12 @@ def attempt_result(path: str | Path, trial: str, attempt: int, wait_s: float = 1
     record to reach the file, then judges that attempt exactly as :func:`analyze` does."""
     deadline = time.monotonic() + wait_s
     while True:
-        level = log.level
-        log.setLevel(logging.ERROR)              # a file still being written is "truncated": expected here
+        level = reader_log.level
+        reader_log.setLevel(logging.ERROR)       # a file still being written is "truncated": expected here
         try:
             rec = read_for_analysis(path)
         finally:
-            log.setLevel(level)
+            reader_log.setLevel(level)
         segs = [s for s in _segments(rec) if s["name"] == trial]
         if len(segs) >= attempt and segs[attempt - 1]["complete"] or time.monotonic() > deadline:
             break
