@@ -11,7 +11,13 @@ the main job's exit 3.  It still fails if any attempt was INVALID without the wi
 
 from __future__ import annotations
 
+import subprocess
+import time
+from pathlib import Path
+
 import pytest
+
+from rcbench.harness.recording.reader import load_recording
 
 #: The bench conditions whose failure is the platform's by construction: the witness's three figures, and
 #: the loop's own wake error -- a sleeping thread woken late (measured 2026-12-22: two consecutive fault
@@ -71,3 +77,21 @@ def deciding_attempt(result: dict, trial: str, explained: tuple[str, ...] = ()) 
         pytest.skip(f"inconclusive: no valid attempt of trial {trial!r} in {len(runs)}, the bench could not judge "
                     f"the claim; last attempt invalid because {'; '.join(last['invalid_reasons'])}")
     return last
+
+
+def wait_for_trial_start(path: Path, timeout_s: float, starts: int = 1, proc: subprocess.Popen | None = None) -> bool:
+    """Until the recording ``rcbench trials`` is writing holds ``starts`` trial start records (True), or
+    ``proc`` ended without them (False); TimeoutError after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists():
+            try:        # still being written (a chunk lands at least every 0.5 s): it is "truncated", quietly
+                records = load_recording(path, topics=("/trial",), log_warnings=False).trial_records()
+                if sum(r.get("kind") == "start" for r in records) >= starts:
+                    return True
+            except Exception:       # noqa: BLE001, S110 - not even a header yet: try again
+                pass
+        if proc is not None and proc.poll() is not None:
+            return False
+        time.sleep(0.1)
+    raise TimeoutError(f"no trial started in {path} within {timeout_s} s")

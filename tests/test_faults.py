@@ -79,7 +79,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import logging
 import math
 import os
 import signal
@@ -97,7 +96,7 @@ import pytest
 from mcap.reader import make_reader
 
 from rcbench.controllers.simulation import simulate_scheme
-from attempts import assert_invalid_only_by_the_witness, deciding_attempt, witness_interference
+from attempts import assert_invalid_only_by_the_witness, deciding_attempt, wait_for_trial_start, witness_interference
 
 from rcbench.harness.recording.reader import Recording, load_recording
 from rcbench.harness.verdict.analysis import match_latency_ns
@@ -259,7 +258,7 @@ def run_trials(out: Path, slot: Slot, *extra: str, suite: Path = SHORT_SUITE,
         proc = subprocess.Popen(_trials_command(out, slot, extra, suite), stdout=err, stderr=subprocess.STDOUT,
                                 text=True)
         try:
-            if during is not None and _wait_for_trial_start(out / "trials.mcap", proc, timeout_s=60):
+            if during is not None and wait_for_trial_start(out / "trials.mcap", timeout_s=60, proc=proc):
                 marks = during(proc, slot, out / "trials.mcap") or {}
             proc.wait(timeout=180)
         finally:
@@ -278,27 +277,6 @@ def run_checked(tmp_path: Path, slot: Slot, check: Callable[[Run], None], *extra
     check(run)
     return run
 
-
-def _wait_for_trial_start(path: Path, proc: subprocess.Popen, timeout_s: float) -> bool:
-    """True once the recording holds a trial start record; False if the run ended without one."""
-    reader_log = logging.getLogger("rcbench.harness.recording.reader")
-    level = reader_log.level
-    reader_log.setLevel(logging.ERROR)          # every poll would warn that the file is not finished yet
-    try:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if path.exists():
-                try:        # the file is still being written: a chunk lands at least every 0.5 s
-                    if any(r.get("kind") == "start" for r in load_recording(path, topics=("/trial",)).trial_records()):
-                        return True
-                except Exception:       # noqa: BLE001, S110 - not even a header yet: try again
-                    pass
-            if proc.poll() is not None:
-                return False
-            time.sleep(0.1)
-    finally:
-        reader_log.setLevel(level)
-    raise TimeoutError(f"no trial started in {path} within {timeout_s} s")
 
 
 def live_fault(slot: Slot, emulator: str, *settings: str) -> int:

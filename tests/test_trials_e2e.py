@@ -22,7 +22,8 @@ import pytest
 from mcap.reader import make_reader
 
 from rcbench.protocols import crane as crane_proto
-from attempts import assert_invalid_only_by_the_witness, attempts, deciding_attempt, skip_if_witnessed
+from attempts import (assert_invalid_only_by_the_witness, attempts, deciding_attempt, skip_if_witnessed,
+                      wait_for_trial_start)
 
 SHORT_SUITE = Path(__file__).parent / "data" / "short_suite.toml"
 pytestmark = pytest.mark.slow
@@ -133,7 +134,7 @@ def test_controller_stalled_15_ms_once_in_each_attempt_fails_on_its_overruns(tmp
     stalled = 0
     try:
         while proc.poll() is None and stalled < 2:          # one stall in each of the 2 attempts
-            if _wait_for_trial_start(out / "trials.mcap", timeout_s=90, starts=stalled + 1, proc=proc):
+            if wait_for_trial_start(out / "trials.mcap", timeout_s=90, starts=stalled + 1, proc=proc):
                 time.sleep(1.0)
                 os.kill(proc.pid, signal.SIGSTOP)
                 time.sleep(0.015)
@@ -181,7 +182,7 @@ def test_emulator_killed_mid_trial_ends_it_safely_with_the_reason(tmp_path):
     proc = subprocess.Popen(_trials_cmd(out, "e2e-kill", 17520, 34020, 43420), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
-        _wait_for_trial_start(out / "trials.mcap", timeout_s=60)
+        wait_for_trial_start(out / "trials.mcap", timeout_s=60)
         time.sleep(1.0)
         subprocess.run(["pkill", "-KILL", "-f", "rcbench.emulators.plant --bench e2e-kill"], check=True)
         stdout, stderr = proc.communicate(timeout=120)
@@ -202,7 +203,7 @@ def test_controller_hang_trips_the_crane_watchdog_and_the_verdict_says_so(tmp_pa
     proc = subprocess.Popen(_trials_cmd(out, "e2e-wd", 17530, 34030, 43430), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
-        _wait_for_trial_start(out / "trials.mcap", timeout_s=60)
+        wait_for_trial_start(out / "trials.mcap", timeout_s=60)
         time.sleep(1.0)
         os.kill(proc.pid, signal.SIGSTOP)          # the controller hangs for 150 ms (5 watchdog windows)
         time.sleep(0.15)
@@ -268,24 +269,6 @@ def test_hardware_path_against_emulators_on_other_loopback_addresses(tmp_path):
     assert meta["target"]["emulated"] == "False" and meta["target"]["robot"] == "127.0.0.2:34102"
     assert rx > 100                                   # state datagrams from 127.0.0.2 were accepted
 
-
-def _wait_for_trial_start(path: Path, timeout_s: float, starts: int = 1, proc: subprocess.Popen | None = None) -> bool:
-    """Until the recording holds ``starts`` trial start records (True), or ``proc`` ended (False)."""
-    from rcbench.harness.recording.reader import load_recording     # reads a file that is still being written
-
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if path.exists():
-            try:
-                records = load_recording(path, topics=("/trial",)).trial_records()
-                if sum(r.get("kind") == "start" for r in records) >= starts:
-                    return True
-            except Exception:       # noqa: BLE001 - not even a header yet: try again
-                pass
-        if proc is not None and proc.poll() is not None:
-            return False
-        time.sleep(0.2)
-    raise TimeoutError(f"no trial started in {path} within {timeout_s} s")
 
 
 def _wait_for_line(proc: subprocess.Popen, text: str, timeout_s: float) -> None:

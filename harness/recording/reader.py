@@ -201,9 +201,10 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
     raise RecordingError(f"unsupported chunk compression {compression!r}")
 
 
-def load_recording(path: str | Path, topics: tuple[str, ...] | None = None) -> Recording:
+def load_recording(path: str | Path, topics: tuple[str, ...] | None = None, log_warnings: bool = True) -> Recording:
     """Read an rcbench MCAP file; ``topics``: the topics to decode (None = every known one; the others
-    are only counted)."""
+    are only counted).  The warnings (a truncated file, skipped messages) are in ``Recording.warnings``
+    and, unless ``log_warnings`` is False (a caller polling a file still being written), logged too."""
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"recording {'is not a file' if p.exists() else 'not found'}: {p}")
@@ -230,7 +231,7 @@ def load_recording(path: str | Path, topics: tuple[str, ...] | None = None) -> R
     names = {cid: channels.schemas.get(sid, ("", ""))[0] for cid, (_, sid, _) in channels.channels.items()}
     topics_map = {topic: names[cid] for cid, (topic, _, _) in channels.channels.items()}
     counts = {t: out.counts.get(t, 0) for t in topics_map}
-    for w in warnings:
+    for w in warnings if log_warnings else ():
         log.warning(w)
     return Recording(p, not scan.complete, warnings, topics_map, counts, scan.metadata, scan.attachments, arrays,
                      decoded_json)

@@ -23,7 +23,6 @@ import numpy as np
 
 from rcbench.harness.recording import schema as rs
 from rcbench.harness.recording.reader import Recording, RecordingError, load_recording
-from rcbench.harness.recording.reader import log as reader_log
 from rcbench.harness.live.witness import WITNESS_TOPIC, witness_criteria
 from rcbench.harness.verdict.suite import CRITERIA, CriterionKind, Limit, Suite, SuiteError, TrialSpec, parse_suite
 
@@ -36,9 +35,9 @@ ANALYSIS_TOPICS = ("/control/cycle", "/control/timing", "/iiwa/command", "/wire/
 
 
 
-def read_for_analysis(path: str | Path) -> Recording:
+def read_for_analysis(path: str | Path, log_warnings: bool = True) -> Recording:
     """The recording with the topics :func:`analyze` reads decoded (the rest only counted): the fast path."""
-    return load_recording(path, ANALYSIS_TOPICS)
+    return load_recording(path, ANALYSIS_TOPICS, log_warnings)
 
 
 def attached_suite(rec: Recording) -> Suite | None:
@@ -749,12 +748,7 @@ def attempt_result(path: str | Path, trial: str, attempt: int, wait_s: float = 1
     record to reach the file, then judges that attempt exactly as :func:`analyze` does."""
     deadline = time.monotonic() + wait_s
     while True:
-        level = reader_log.level
-        reader_log.setLevel(logging.ERROR)       # a file still being written is "truncated": expected here
-        try:
-            rec = read_for_analysis(path)
-        finally:
-            reader_log.setLevel(level)
+        rec = read_for_analysis(path, log_warnings=False)   # a file still being written is "truncated"
         segs = [s for s in _segments(rec) if s["name"] == trial]
         if len(segs) >= attempt and segs[attempt - 1]["complete"] or time.monotonic() > deadline:
             break

@@ -140,7 +140,30 @@ def test_bad_bench_values_name_the_key(tmp_path, edit, message):
 
 # --- the dry-run ------------------------------------------------------------------------------------
 
-class FakePlc:
+class _FakeDevice:
+    """A device in a background thread (``_run`` until ``stop`` is set) for the length of a ``with``."""
+
+    def __init__(self) -> None:
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+    def _close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join(timeout=2.0)
+        self._close()
+
+
+class FakePlc(_FakeDevice):
     """Status and position frames every 20 ms on a virtual bus; records what it receives."""
 
     def __init__(self, channel: str, state=CraneState.READY, faults=FaultBits.NONE, bad_crc: bool = False,
@@ -149,8 +172,7 @@ class FakePlc:
         self.state, self.faults, self.bad_crc = state, faults, bad_crc
         self.flags = {"remote": remote, "drive_ready": drive_ready, "interface_version": version}
         self.received: list[can.Message] = []
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
+        super().__init__()
 
     def _run(self) -> None:
         counter = 0
@@ -168,17 +190,11 @@ class FakePlc:
                 self.received.append(msg)
                 msg = self.bus.recv(timeout=0)
 
-    def __enter__(self):
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.stop.set()
-        self.thread.join(timeout=2.0)
+    def _close(self) -> None:
         self.bus.shutdown()
 
 
-class FakeRobot:
+class FakeRobot(_FakeDevice):
     """Streams a state (the given joints) every 10 ms to 127.0.0.1:pc_port; records the datagrams it gets."""
 
     def __init__(self, pc_port: int, q) -> None:
@@ -189,8 +205,7 @@ class FakeRobot:
         self.sock.settimeout(0.01)
         self.payload = struct.pack("<27d", *q, *([0.0] * 20))
         self.received: list[bytes] = []
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
+        super().__init__()
 
     def _run(self) -> None:
         while not self.stop.is_set():
@@ -200,13 +215,7 @@ class FakeRobot:
             except (socket.timeout, ConnectionRefusedError):
                 pass
 
-    def __enter__(self):
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.stop.set()
-        self.thread.join(timeout=2.0)
+    def _close(self) -> None:
         self.sock.close()
 
 
