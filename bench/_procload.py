@@ -95,6 +95,7 @@ class ProcessLoad:
     wait_ms_per_s: float                 # mean run-queue wait per second of wall time
     worst_wait_ms_per_s: float           # the worst one-second window (consecutive samples)
     threads_cpu_pct: dict[str, float] = field(default_factory=dict)
+    threads_wait_ms_per_s: dict[str, float] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -150,9 +151,10 @@ class ProcessSampler:
                 continue
             groups0 = first[pid][1]
             cpu = {g: 100.0 * (v[0] - groups0.get(g, (0, 0))[0]) / HZ / span for g, v in groups1.items()}
-            wait_ns = sum(v[1] for v in groups1.values()) - sum(v[1] for v in groups0.values())
-            out.append(ProcessLoad(pid, cmd, sum(cpu.values()), wait_ns / 1e6 / span,
-                                   self._worst_wait(picked, pid), {g: c for g, c in cpu.items() if c >= 0.05}))
+            wait = {g: (v[1] - groups0.get(g, (0, 0))[1]) / 1e6 / span for g, v in groups1.items()}
+            out.append(ProcessLoad(pid, cmd, sum(cpu.values()), sum(wait.values()), self._worst_wait(picked, pid),
+                                   {g: c for g, c in cpu.items() if c >= 0.05},
+                                   {g: w for g, w in wait.items() if w >= 0.05}))
         return sorted(out, key=lambda p: -p.cpu_pct)
 
     @staticmethod
@@ -183,9 +185,10 @@ def steal_ms() -> list[int]:
 
 
 def format_table(loads: list[ProcessLoad]) -> str:
-    lines = [f"{'process':<10} {'CPU %':>6} {'wait ms/s':>9} {'worst s':>8}  threads (CPU %)"]
+    lines = [f"{'process':<10} {'CPU %':>6} {'wait ms/s':>9} {'worst s':>8}  threads (CPU % / wait ms/s)"]
     for p in loads:
-        threads = ", ".join(f"{g} {c:.1f}" for g, c in sorted(p.threads_cpu_pct.items(), key=lambda x: -x[1]))
+        threads = ", ".join(f"{g} {c:.1f}/{p.threads_wait_ms_per_s.get(g, 0.0):.0f}"
+                            for g, c in sorted(p.threads_cpu_pct.items(), key=lambda x: -x[1]))
         lines.append(f"{p.name:<10} {p.cpu_pct:6.1f} {p.wait_ms_per_s:9.1f} {p.worst_wait_ms_per_s:8.1f}  {threads}")
     return "\n".join(lines)
 

@@ -101,6 +101,9 @@ class Emulator(ABC):
         self.rejected_fault_updates = 0     # fault-key payloads that were not a valid update
         self._next_truth_ns = 0
         self._batches: list[SampleBatch] = []
+        #: the deadline the loop last slept for (None before the first sleep): a tick this far past it
+        #: was delayed by a pause of the process (SIGSTOP, the host), not by its own schedule
+        self.wake_deadline_ns: int | None = None
 
     # --- to implement ---------------------------------------------------------------------------
     @abstractmethod
@@ -220,6 +223,7 @@ class Emulator(ABC):
                 deadline = due
         if end_ns is not None:
             deadline = min(deadline, end_ns)
+        self.wake_deadline_ns = deadline       # how late the next wake is (a pause of this process)
         fds = [] if frozen else self.wait_fds()
         timeout_s = max(0.0, (deadline - time.monotonic_ns()) / 1e9)
         if fds:

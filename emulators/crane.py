@@ -64,8 +64,8 @@ from rcbench.emulators.base import Emulator, process_main
 from rcbench.emulators.faults import FaultSettings, WireFaults, add_fault_arguments, faults_from_args
 from rcbench.protocols import crane as proto
 from rcbench.protocols.backplane import (DEFAULT_BASE_PORT, DEFAULT_BENCH, DRIVE_SETPOINT, TROLLEY_POSITION,
-                                         WIRE_EVENT, WORLD_MEASUREMENT, BackplaneConfig, payload_digest,
-                                         split_world_measurement)
+                                         WIRE_EVENT, WORLD_MEASUREMENT, BackplaneConfig, SampleScheduler,
+                                         payload_digest, split_world_measurement)
 from rcbench.protocols.canbus import DEFAULT_CHANNEL_SPEC, SPEC_HELP, open_bus, parse_channel_spec
 from rcbench.protocols.timestamps import realtime_offset_ns, realtime_to_monotonic_ns
 from rcbench.protocols.crane import (AXES, CraneCommand, CraneFrameError, CranePosition, CraneState, CraneStatus,
@@ -377,6 +377,7 @@ class CraneEmulator(Emulator):
         self._next_config_ns = 0
         self._meas_t_ns: int | None = None
         self._meas_sub = self._pub_setpoint = self._pub_config = None
+        self._reads: SampleScheduler | None = None     # tells the world when this PLC reads the drives
         self.bus = bus                          # injected (tests) or opened in setup()
         self._owns_bus = bus is None
         self.drives = {axis: AxisDrive(axis, config.axes[axis], config.initial_position(axis)) for axis in AXES}
@@ -434,6 +435,7 @@ class CraneEmulator(Emulator):
             self._drives_online = False
             self._pub_setpoint = s.declare_publisher(keys.drive_setpoint, express=True)
             self._pub_config = s.declare_publisher(keys.device_config(self.name))
+            self._reads = SampleScheduler(s.declare_publisher(keys.sample_schedule(self.name), express=True))
             self._publish_config(time.monotonic_ns())
         # telemetry for the recording: wire events in batches (one put per batch), the truth at the
         # feedback period (a raw topic in the recording: one sample per message)
@@ -446,7 +448,7 @@ class CraneEmulator(Emulator):
             if pub is not None:
                 pub.undeclare()
         self._pub_position = self._pub_truth = self._pub_rx = self._pub_tx = None
-        self._pub_setpoint = self._pub_config = self._meas_sub = None
+        self._pub_setpoint = self._pub_config = self._meas_sub = self._reads = None
         if self.bus is not None and self._owns_bus:
             self.bus.shutdown()
             self.bus = None
@@ -495,6 +497,7 @@ class CraneEmulator(Emulator):
             self._sync_drives(now_ns)
         self._publish_physics(now_ns)         # before the status frame clears the per-status flags
         self._transmit(now_ns)
+        self._announce_reads()
         if self._pub_config is not None and now_ns >= self._next_config_ns:
             self._publish_config(now_ns)
 
@@ -822,11 +825,26 @@ class CraneEmulator(Emulator):
                 d.x_m = self._meas_x_m[axis] + d.v_mps * ahead_s
         self._check_standstill()
 
+    def _announce_reads(self) -> None:
+        """Tell the world when the drives are read next: the status and the position-feedback cycles (one
+        grid when they coincide, as with the DBC's 20 ms each).  A put only when a grid starts or moves."""
+        if self._reads is None:
+            return
+        status_period_ns = int(self.config.status_period_s * 1e9)
+        feedback_period_ns = int(self.config.feedback_period_s * 1e9)
+        self._reads.periodic(0, self._next_status_ns, status_period_ns)
+        if feedback_period_ns == status_period_ns and (self._next_feedback_ns - self._next_status_ns) % status_period_ns == 0:
+            self._reads.cancel(1)
+        else:
+            self._reads.periodic(1, self._next_feedback_ns, feedback_period_ns)
+
     def _publish_config(self, now_ns: int) -> None:
         # often at first (a world that comes up after this PLC must get it before motion starts)
         self._config_period_s = min(CONFIG_PERIOD_S, 2.0 * getattr(self, "_config_period_s", 0.025))
         self._next_config_ns = now_ns + int(self._config_period_s * 1e9)
         self._pub_config.put(json.dumps(self.config.world_drive_config(self.instance)))
+        if self._reads is not None:
+            self._reads.reannounce()
 
     # --- transmit, publish -------------------------------------------------------------------
     def _transmit(self, now_ns: int) -> None:

@@ -65,7 +65,8 @@ from rcbench.emulators.base import Emulator, process_main
 from rcbench.emulators.faults import FaultSettings, ForceFaults, WireFaults, add_fault_arguments, faults_from_args
 from rcbench.protocols.timestamps import enable_kernel_timestamps, recvfrom_stamped
 from rcbench.protocols.backplane import (ARM_SETPOINT, WIRE_EVENT, WORLD_MEASUREMENT, BackplaneConfig,
-                                         DEFAULT_BASE_PORT, DEFAULT_BENCH, payload_digest, split_world_measurement)
+                                         DEFAULT_BASE_PORT, DEFAULT_BENCH, SampleScheduler, payload_digest,
+                                         split_world_measurement)
 from rcbench.protocols.iiwa import (COMMAND_PORT, DIRECTSERVO_MIN_TRAJECTORY_S, FAST_STATE_PERIOD_S,
                                     HOME_POSE, IIWA_TRUTH, NO_COMMAND_TIMEOUT_S, SMARTSERVO_MIN_TRAJECTORY_S,
                                     STATE_PORT, STOCK_STATE_PERIOD_S, CommandVerdict, IiwaDecodeError, IiwaState,
@@ -468,6 +469,7 @@ class IiwaEmulator(Emulator):
         self.sock: socket.socket | None = None
         self._meas_sub = None
         self._setpoint_pub = self._config_pub = self._truth_pub = self._rx_pub = self._tx_pub = None
+        self._reads: SampleScheduler | None = None       # tells the world when the next state reads it
         self._pending_setpoint: tuple | None = None
         self._last_abc: tuple | None = None
         self._last_rotation = home_r
@@ -518,6 +520,7 @@ class IiwaEmulator(Emulator):
         self._meas_sub = s.declare_subscriber(self.keys.world_measurement, zenoh.handlers.RingChannel(1))
         self._setpoint_pub = s.declare_publisher(self.keys.arm_setpoint, express=True)
         self._config_pub = s.declare_publisher(self.keys.device_config(self.name))
+        self._reads = SampleScheduler(s.declare_publisher(self.keys.sample_schedule(self.name), express=True))
         # telemetry for the recording: wire events in batches (one put per batch), the truth with each
         # state (a raw topic in the recording: one sample per message)
         self._truth_pub = s.declare_publisher(self.keys.truth(self.name))
@@ -578,6 +581,11 @@ class IiwaEmulator(Emulator):
                 self.next_state_ns += self._state_period_ns
                 if now_ns - self.next_state_ns > 10 * self._state_period_ns:
                     self.next_state_ns = now_ns + self._state_period_ns   # far behind: resync
+            if self._reads is not None:          # the world sends its measurement just before
+                if self.config.profile == "stock":
+                    self._reads.one_off(0, self.next_state_ns)
+                else:
+                    self._reads.periodic(0, self.next_state_ns, self._state_period_ns)
         for payload in self.tx_faults.due(now_ns):
             self._send(payload)
         if now_ns >= self._next_config_ns:
@@ -790,6 +798,8 @@ class IiwaEmulator(Emulator):
         self._next_config_ns = time.monotonic_ns() + int(self._config_period_s * 1e9)
         if self._config_pub is not None:
             self._config_pub.put(json.dumps(self.config.world_arm_config(self.instance)))
+        if self._reads is not None:
+            self._reads.reannounce()
 
     # --- status ---------------------------------------------------------------------------------
     def status(self) -> dict[str, Any]:

@@ -7,21 +7,26 @@ and CAN with the harness, and exchange set-points and measurements with this wor
 (:attr:`Keys.arm_setpoint`, :attr:`Keys.drive_setpoint` in; :attr:`Keys.arm_measurement`,
 :attr:`Keys.drive_measurement` out, outside the recorded key space).
 
-Time is the wall clock (CLOCK_MONOTONIC).  The loop wakes every ``wake_period_s`` (4 ms) and integrates
-the steps up to now; after a pause of this process (SIGSTOP, the host stealing the CPU) it integrates the
-elapsed time in the same fixed steps with the last inputs held — as the real world goes on while a link
+Time is the wall clock (CLOCK_MONOTONIC).  The loop wakes when a device is about to read the world
+(below), at least every ``wake_period_s`` (20 ms), and integrates the steps up to now; after a pause of
+this process (SIGSTOP, the host stealing the CPU: a wake :data:`PAUSE_DETECT_NS` past the deadline it
+slept for, or a SIGCONT) it integrates the elapsed time in the same fixed steps with the last inputs held — as the real world goes on while a link
 is silent — never one big step and never frozen.  Before it integrates its own pause it drains the
 set-points the devices sent meanwhile (they come in through the Zenoh threads just after it resumes), so
 each one acts at its own time (:data:`PAUSE_DETECT_NS`).  Only a pause beyond ``max_catchup_s`` (a
 debugger) loses the older time.  A set-point carries the time its device received it and is applied after the
 device's dead time (the arm servo's 5 ms, the drive's), so the Zenoh hop and this loop's wake period
-(both shorter than the dead time) do not change the physics; a set-point that arrives later than that
+do not change the physics, however long the loop slept (every set-point read at a wake was
+received after the previous one, so its apply time lies ahead of the world's time); a set-point that arrives later than that
 (its device was paused) is applied at the next step: to the world, a paused device is a link delay.
 A device that sent no set-point holds its last.
 
-Outputs: the measurements to the devices every wake (one :data:`WORLD_MEASUREMENT` for both); the
-recorded telemetry: ``Keys.contact_force`` with every measurement (the force the devices were sent, same
-stamp), ``Keys.plant_truth``, ``Keys.ee_position`` and ``Keys.trolley_position`` (same layouts as
+Outputs: the measurements to the devices (one :data:`WORLD_MEASUREMENT` for both), each sent
+``measurement_lead_s`` (2 ms) before a device reads it: a device tells the world when it samples
+(:data:`SAMPLE_SCHEDULE`: the iiwa application each state, the PLC its status and feedback cycles), so
+the measurements cross the backplane at the devices' own rates (≈ 80 a second with the stock profiles)
+instead of on every wake.  The recorded telemetry: ``Keys.contact_force`` every ``telemetry_period_s``
+of world time and with every measurement (the force the devices were sent, same stamp), ``Keys.plant_truth``, ``Keys.ee_position`` and ``Keys.trolley_position`` (same layouts as
 before) every ``telemetry_period_s`` of world time, all sent in
 batches of :data:`TELEMETRY_BATCH_S` (one Zenoh put per batch: :class:`SampleBatch`).  The world keeps the backplane name ``plant`` (keys ``rcbench/<bench>/plant/...``,
 its liveliness token, the ``align`` control): it is the plant grown into the world, and a harness that
@@ -37,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 from collections import deque
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -51,18 +57,24 @@ from rcbench.tomlfile import ConfigError, no_unknown, read_toml, table
 from rcbench.emulators.faults import FaultSettings, add_fault_arguments, faults_from_args
 from rcbench.protocols.backplane import (
     ARM_SETPOINT, CONTACT_FORCE, DEFAULT_BASE_PORT, DEFAULT_BENCH, DRIVE_SETPOINT, EE_POSITION, PLANT_TRUTH,
-    TROLLEY_POSITION, WORLD_MEASUREMENT, BackplaneConfig,
+    SAMPLE_SCHEDULE, TELEMETRY_BATCH_S, TROLLEY_POSITION, WORLD_MEASUREMENT, BackplaneConfig,
 )
 from rcbench.protocols.crane import AXES
 
 DEFAULT_CONFIG_PATH = Path(__file__).with_name("plant.toml")
-#: A wake this far behind the world's time is a pause of this process (SIGSTOP, the host): the set-points
-#: the devices sent meanwhile are still on their way in through the Zenoh threads, which resumed with it.
-PAUSE_DETECT_NS = 8_000_000          # two wake periods
+#: A wake this far past the deadline it slept for -- or any wake after a SIGCONT -- follows a pause of this
+#: process (SIGSTOP, the host): the set-points the devices sent meanwhile are still on their way in through
+#: the Zenoh threads, which resumed with it.
+PAUSE_DETECT_NS = 8_000_000          # this far past the deadline the loop slept for
 #: ... so the world drains them first: it looks again every DRAIN_POLL_NS until one look brings nothing
 #: new (at most DRAIN_MAX_NS), and only then integrates the pause -- each set-point at its own time.
 DRAIN_POLL_NS = 1_000_000
 DRAIN_MAX_NS = 10_000_000
+MAX_MEASUREMENT_LEAD_S = 0.01
+#: a device's read is believed only this close to the world's clock (a stale or corrupt schedule is counted)
+SCHEDULE_WINDOW_NS = 10_000_000_000
+#: the devices whose reads the world serves (the key chunk of :meth:`Keys.sample_schedule`)
+SCHEDULED_DEVICES = ("iiwa", "crane")
 
 #: fault settings that have no meaning for the world (it has no wire and no sensor)
 _NOT_APPLICABLE_FAULTS = ("loss_pct", "delay_s", "jitter_s", "duplicate_pct", "force_noise_N",
@@ -76,7 +88,8 @@ class PlantEmulatorSettings:
     """The ``[emulator]`` table of plant.toml (the world loop)."""
 
     tick_s: float = 0.001                # the fixed integration step
-    wake_period_s: float = 0.004         # how often the loop wakes, integrates up to now and publishes
+    wake_period_s: float = 0.02          # the longest the loop sleeps (it wakes for every device read)
+    measurement_lead_s: float = 0.002    # a measurement is sent this long before its device reads it
     telemetry_period_s: float = 0.01     # recorded telemetry (contact force, truth, ee, trolley)
     max_catchup_s: float = 5.0           # a pause longer than this loses the older time
     max_extrapolation_s: float = 0.05    # kept for old plant.toml files; the world needs no extrapolation
@@ -89,9 +102,12 @@ class PlantEmulatorSettings:
             object.__setattr__(self, f.name, float(value))
         if not (0.0 < self.tick_s <= 0.001):
             raise ValueError(f"tick_s must be in (0, 0.001] s (the world steps at >= 1 kHz), got {self.tick_s}")
-        if not (self.tick_s <= self.wake_period_s <= 0.005):
-            raise ValueError(f"wake_period_s must be in [tick_s, 0.005] s (below the servo dead time), "
-                             f"got {self.wake_period_s}")
+        if not (self.tick_s <= self.wake_period_s <= TELEMETRY_BATCH_S):
+            raise ValueError(f"wake_period_s must be in [tick_s, {TELEMETRY_BATCH_S:g}] s (the telemetry "
+                             f"batches' period), got {self.wake_period_s}")
+        if not (0.0 <= self.measurement_lead_s <= MAX_MEASUREMENT_LEAD_S):
+            raise ValueError(f"measurement_lead_s must be in [0, {MAX_MEASUREMENT_LEAD_S:g}] s, "
+                             f"got {self.measurement_lead_s}")
         if self.telemetry_period_s < self.tick_s:
             raise ValueError(f"telemetry_period_s must be >= tick_s, got {self.telemetry_period_s}")
         if self.max_extrapolation_s < 0.0:
@@ -246,6 +262,7 @@ class WorldEmulator(Emulator):
         settings = self.config.emulator
         self._step_ns = int(round(settings.tick_s * 1e9))
         self._wake_ns = int(round(settings.wake_period_s * 1e9))
+        self._lead_ns = int(round(settings.measurement_lead_s * 1e9))
         self._telemetry_ns = int(round(settings.telemetry_period_s * 1e9))
         self._max_catchup_steps = int(settings.max_catchup_s * 1e9) // self._step_ns
         self.pendulum = DynamicPendulum(self.config.pendulum)
@@ -262,6 +279,10 @@ class WorldEmulator(Emulator):
         self._subs: dict[str, Any] = {}
         self._pubs: dict[str, Any] = {}
         self._batches_by_name: dict[str, Any] = {}
+        #: (device, stream) -> [next read ns, period ns (0: that read only)]: when to send a measurement
+        self._reads: dict[tuple[str, int], list[int]] = {}
+        self._last_wake_ns: int | None = None
+        self._resumed = False                  # SIGCONT since the last wake (set by the signal handler)
         # counters
         self.aligns = 0
         self.steps = 0
@@ -276,6 +297,8 @@ class WorldEmulator(Emulator):
         self.arm_setpoints = 0
         self.drive_setpoints = 0
         self.drive_moves = 0                   # drive set-points asking for motion
+        self.measurements_sent = 0
+        self.schedules_received = 0
 
     # --- Emulator interface -------------------------------------------------------------------
     def setup(self) -> None:
@@ -288,6 +311,8 @@ class WorldEmulator(Emulator):
         self._subs["iiwa_config"] = s.declare_subscriber(k.device_config("iiwa"), fifo(16))
         self._subs["crane_config"] = s.declare_subscriber(k.device_config("crane"), fifo(16))
         self._subs["control"] = s.declare_subscriber(k.control(self.name), fifo(16))
+        for device in SCHEDULED_DEVICES:
+            self._subs[f"{device}_schedule"] = s.declare_subscriber(k.sample_schedule(device), fifo(256))
         self._pubs["measurement"] = s.declare_publisher(k.world_measurement, express=True)
         for name, key in (("force", k.contact_force), ("truth", k.plant_truth), ("ee", k.ee_position),
                           ("trolley", k.trolley_position)):
@@ -306,29 +331,38 @@ class WorldEmulator(Emulator):
     def on_faults_changed(self, old: FaultSettings, new: FaultSettings) -> None:
         self._warn_ignored_faults(new)
 
+    def install_signal_handlers(self) -> None:
+        """Also SIGCONT: the process was stopped (SIGSTOP, a debugger), however its wake fell -- a stop
+        that ends just before or after the deadline the loop slept for makes no late wake."""
+        super().install_signal_handlers()
+
+        def resumed(_signum, _frame) -> None:
+            self._resumed = True
+
+        signal.signal(signal.SIGCONT, resumed)
+
     def next_deadline_ns(self, now_ns: int) -> int:
         if self._drain_since_ns is not None:
             return now_ns + DRAIN_POLL_NS
-        if self.t_ns is None:
-            return now_ns + self._wake_ns
-        return max(self.t_ns + self._wake_ns, now_ns + self._step_ns // 2)
+        deadline = (now_ns if self._last_wake_ns is None else self._last_wake_ns) + self._wake_ns
+        for next_ns, _ in self._reads.values():
+            deadline = min(deadline, next_ns - self._lead_ns)
+        return max(deadline, now_ns)
 
     def tick(self, now_ns: int) -> None:
         self.wakes += 1
+        self._last_wake_ns = now_ns
         self._poll_configs()
         self._poll_control()
         self._poll_setpoints()
+        self._poll_schedules(now_ns)
         if self.t_ns is None:
             self.t_ns = self._next_telemetry_ns = now_ns - now_ns % self._step_ns
         if self._draining(now_ns):
             return
         self.advance_to(now_ns)
-        self._publish_measurements()
-        if self._pubs and self.t_ns != self._last_force_ns:    # (a wake with no step adds no sample)
-            # every force the devices are sent is recorded, with the same stamp: a state datagram's force
-            # can be traced to its world sample (bench/_force_to_crane.py)
-            self._last_force_ns = self.t_ns
-            self._batches_by_name["force"].add(self.t_ns, CONTACT_FORCE.pack(self.t_ns, self.pendulum.force_N, 0.0, 0.0))
+        if self._reads_due(now_ns):
+            self._publish_measurements()
 
     def _draining(self, now_ns: int) -> bool:
         """True while the inputs sent during a pause of this process are still coming in (see
@@ -336,7 +370,9 @@ class WorldEmulator(Emulator):
         through it and then apply the new ones at once -- a physical step, where the devices saw none."""
         received = self.arm_setpoints + self.drive_setpoints
         if self._drain_since_ns is None:
-            if now_ns - self.t_ns < PAUSE_DETECT_NS:
+            resumed, self._resumed = self._resumed, False
+            late = self.wake_deadline_ns is not None and now_ns - self.wake_deadline_ns >= PAUSE_DETECT_NS
+            if not (resumed or late):
                 return False
             self._drain_since_ns, self._drain_seen = now_ns, received
             self.pauses_drained += 1
@@ -374,6 +410,8 @@ class WorldEmulator(Emulator):
             "rejected_configs": self.rejected_configs,
             "catchup_gaps": self.catchup_gaps, "max_catchup_steps": self.max_catchup_steps,
             "pauses_drained": self.pauses_drained,
+            "measurements_sent": self.measurements_sent, "schedules_received": self.schedules_received,
+            "reads_scheduled": sorted(f"{device}/{stream}" for device, stream in self._reads),
             "divergences": self.divergences,
             "ee_m": [round(float(v), 6) for v in servo.position_m],
             "trolley_m": round(self.drives.trolley.x_m, 6),
@@ -399,6 +437,7 @@ class WorldEmulator(Emulator):
             if self._next_telemetry_ns <= step_end:
                 self._next_telemetry_ns = step_end + self._telemetry_ns
             self._publish_telemetry()
+            self._record_force()
 
     def _integrate_payload(self) -> None:
         dt_s = self._step_ns / 1e9
@@ -440,6 +479,40 @@ class WorldEmulator(Emulator):
                 else:
                     self.drive_setpoints += 1
                     self.drive_moves += any(values[1:])
+
+    def _poll_schedules(self, now_ns: int) -> None:
+        for device in SCHEDULED_DEVICES:
+            sub = self._subs[f"{device}_schedule"]
+            while (sample := sub.try_recv()) is not None:
+                try:
+                    _, stream, next_ns, period_ns = SAMPLE_SCHEDULE.unpack(sample.payload.to_bytes())
+                except ValueError:
+                    self.bad_samples += 1
+                    continue
+                if next_ns == 0:
+                    self._reads.pop((device, stream), None)        # the device no longer reads this stream
+                elif abs(next_ns - now_ns) > SCHEDULE_WINDOW_NS or not (
+                        period_ns == 0 or self._step_ns <= period_ns <= SCHEDULE_WINDOW_NS):
+                    self.bad_samples += 1
+                else:
+                    self._reads[(device, stream)] = [next_ns, period_ns]
+                    self.schedules_received += 1
+
+    def _reads_due(self, now_ns: int) -> bool:
+        """True if a device reads within the lead from now (then a measurement goes out); each read served
+        moves to its next one (a periodic reader's) or is forgotten (a single read)."""
+        due_by = now_ns + self._lead_ns
+        due = False
+        for key, read in list(self._reads.items()):
+            next_ns, period_ns = read
+            if next_ns > due_by:
+                continue
+            due = True
+            if period_ns == 0:
+                del self._reads[key]
+            else:
+                read[0] = next_ns + period_ns * ((due_by - next_ns) // period_ns + 1)
+        return due
 
     def _poll_configs(self) -> None:
         for key, model in (("iiwa_config", self.arm), ("crane_config", self.drives)):
@@ -489,6 +562,15 @@ class WorldEmulator(Emulator):
             values += [d.cmd_mps, d.setpoint_mps, d.v_mps, d.x_m]
         values.append(int(self.drives.instance or 0))
         self._pubs["measurement"].put(WORLD_MEASUREMENT.pack(self.t_ns, *values))
+        self.measurements_sent += 1
+        # every force the devices are sent is recorded, with the same stamp: a state datagram's force
+        # can be traced to its world sample (bench/_force_to_crane.py)
+        self._record_force()
+
+    def _record_force(self) -> None:
+        if self._pubs and self.t_ns != self._last_force_ns:     # (one sample per world time)
+            self._last_force_ns = self.t_ns
+            self._batches_by_name["force"].add(self.t_ns, CONTACT_FORCE.pack(self.t_ns, self.pendulum.force_N, 0.0, 0.0))
 
     def _publish_telemetry(self) -> None:
         p, t = self.pendulum, self.t_ns

@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import struct
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -201,6 +202,9 @@ class Keys:
     def device_config(self, device: str) -> str:   # device -> world: its physical parameters (JSON)
         return f"{self.link_root}/{device}/config"
 
+    def sample_schedule(self, device: str) -> str:  # device -> world: when it reads the measurement (SAMPLE_SCHEDULE)
+        return f"{self.link_root}/{device}/schedule"
+
 
 # --- binary sample layouts -------------------------------------------------------------------------
 
@@ -317,6 +321,14 @@ DRIVE_MEASUREMENT = SampleLayout(
 WORLD_MEASUREMENT = SampleLayout("world_measurement", ARM_MEASUREMENT.fields + DRIVE_MEASUREMENT.fields[1:])
 
 
+#: device -> world: when the device next reads the world's measurement, so the world sends one just
+#: before (:attr:`Keys.sample_schedule`) instead of on every wake.  ``next_ns``: the read, monotonic ns (the
+#: host's one clock); ``period_ns``: a periodic reader's period (the world serves ``next_ns + k period_ns``
+#: until told otherwise), 0 for this read only; ``next_ns`` 0 cancels the stream.  ``stream`` tells one
+#: device's schedules apart (the PLC's status and position-feedback cycles).
+SAMPLE_SCHEDULE = SampleLayout("sample_schedule", (("t_ns", "q"), ("stream", "B"), ("next_ns", "q"), ("period_ns", "q")))
+
+
 def split_world_measurement(values: tuple) -> tuple[tuple, tuple]:
     """(arm measurement, drive measurement) values of one unpacked WORLD_MEASUREMENT."""
     n = len(ARM_MEASUREMENT.fields)
@@ -372,6 +384,48 @@ class SampleBatch:
         self._parts.clear()
         self._bytes = 0
         self._due_ns = None
+
+
+class SampleScheduler:
+    """A device's side of :data:`SAMPLE_SCHEDULE`: tells the world when the device reads its measurement.
+
+    :meth:`one_off` announces a single read (the stock iiwa application: its next state is due a fixed
+    time after it sent the last one).  :meth:`periodic` keeps the world told of a periodic read: it puts
+    only when the read leaves the grid it last announced (the start, a resync after falling behind), so a
+    steady reader costs nothing; :meth:`reannounce` repeats every grid (with the device's configuration,
+    for a world that started after the device)."""
+
+    def __init__(self, publisher) -> None:
+        self.publisher = publisher
+        self._grids: dict[int, tuple[int, int]] = {}     # stream -> (next_ns, period_ns) announced
+        self.puts = 0
+
+    def one_off(self, stream: int, next_ns: int) -> None:
+        self._put(stream, next_ns, 0)
+
+    def periodic(self, stream: int, next_ns: int, period_ns: int) -> None:
+        grid = self._grids.get(stream)
+        if grid is not None and grid[1] == period_ns and (next_ns - grid[0]) % period_ns == 0:
+            return                                        # still on the announced grid
+        self._grids[stream] = (next_ns, period_ns)
+        self._put(stream, next_ns, period_ns)
+
+    def cancel(self, stream: int) -> None:
+        if self._grids.pop(stream, None) is not None:
+            self._put(stream, 0, 0)
+
+    def reannounce(self) -> None:
+        """Every periodic grid again, from its next read on."""
+        now_ns = time.monotonic_ns()
+        for stream, (next_ns, period_ns) in self._grids.items():
+            if next_ns < now_ns:
+                next_ns += period_ns * -(-(now_ns - next_ns) // period_ns)
+                self._grids[stream] = (next_ns, period_ns)
+            self._put(stream, next_ns, period_ns)
+
+    def _put(self, stream: int, next_ns: int, period_ns: int) -> None:
+        self.publisher.put(SAMPLE_SCHEDULE.pack(time.monotonic_ns(), stream, next_ns, period_ns))
+        self.puts += 1
 
 
 #: how long telemetry (wire events, truth, the world's recorded streams) is batched before it is sent

@@ -15,8 +15,8 @@ import pytest
 from rcbench.controllers.plant import estimate_stiffness
 from rcbench.emulators.world import WorldEmulator
 from rcbench.protocols.backplane import (
-    ARM_SETPOINT, CONTACT_FORCE, DRIVE_SETPOINT, PLANT_TRUTH, TROLLEY_POSITION, WORLD_MEASUREMENT, BackplaneConfig,
-    open_session, split_world_measurement,
+    ARM_SETPOINT, CONTACT_FORCE, DRIVE_SETPOINT, PLANT_TRUTH, SAMPLE_SCHEDULE, TROLLEY_POSITION, WORLD_MEASUREMENT,
+    BackplaneConfig, SampleScheduler, open_session, split_world_measurement,
 )
 from rcbench.protocols.iiwa import HOME_POSE
 from rcbench.emulators.launcher import stop_processes
@@ -104,10 +104,13 @@ class _Inbox:
 
 
 class _Sink:
-    """A publisher / telemetry batch that keeps nothing."""
+    """A publisher / telemetry batch that keeps only what was put."""
+
+    def __init__(self) -> None:
+        self.puts: list[bytes] = []
 
     def put(self, data: bytes) -> None:
-        pass
+        self.puts.append(data)
 
     def add(self, t_ns: int, data: bytes) -> None:
         pass
@@ -116,7 +119,8 @@ class _Sink:
 def wired_world() -> tuple[WorldEmulator, dict[str, _Inbox]]:
     """An offline world whose inputs are test-filled inboxes (tick() runs as in the process)."""
     world = offline_world()
-    inboxes = {k: _Inbox() for k in ("arm", "drive", "iiwa_config", "crane_config", "control")}
+    inboxes = {k: _Inbox() for k in ("arm", "drive", "iiwa_config", "crane_config", "control", "iiwa_schedule",
+                                     "crane_schedule")}
     world._subs.update(inboxes)
     world._pubs["measurement"] = _Sink()
     world._batches_by_name.update({k: _Sink() for k in ("force", "truth", "ee", "trolley")})
@@ -138,7 +142,9 @@ def test_after_its_own_pause_the_world_drains_the_setpoints_sent_meanwhile_befor
     for t_ns, x_m in sent:                 # the reference world reads each one as it is sent
         ref_inbox["arm"].put(_arm_setpoint(t_ns, x_m))
         reference.tick(t_ns)
-    # the paused world wakes 20 ms late with nothing read yet; the set-points arrive 1 ms later
+    # the paused world wakes 16 ms past the deadline it slept for, nothing read yet; the set-points
+    # arrive 1 ms later
+    world.wake_deadline_ns = t0 + 4_000_000
     world.tick(t0 + 20_000_000)
     assert world.t_ns == t0 and world.pauses_drained == 1, "nothing integrated before the inputs are drained"
     assert world.next_deadline_ns(t0 + 20_000_000) == t0 + 21_000_000
@@ -160,6 +166,7 @@ def test_the_drain_after_a_pause_is_bounded_and_ordinary_wakes_do_not_drain():
     world.tick(t0 + 4_000_000)                              # an ordinary wake: integrated at once
     assert world.t_ns == t0 + 4_000_000 and world.pauses_drained == 0
     now = t0 + 40_000_000                                   # a 36 ms pause, then a stream that never ends
+    world.wake_deadline_ns = t0 + 4_000_000 + world._wake_ns
     for k in range(12):
         inbox["arm"].put(_arm_setpoint(now - 1_000_000, HOME_X))
         world.tick(now + k * 1_000_000)
@@ -167,6 +174,89 @@ def test_the_drain_after_a_pause_is_bounded_and_ordinary_wakes_do_not_drain():
             break
     assert world.pauses_drained == 1 and k == 10, "at most 10 ms of draining, then the pause is integrated"
     assert world.t_ns == now + 10_000_000
+
+
+def test_a_stop_that_ends_on_time_is_drained_too():
+    """A SIGSTOP that ends just before the deadline the loop slept for makes no late wake: the SIGCONT
+    handler tells the loop, which drains as after a late one."""
+    world, inbox = wired_world()
+    t0 = world.t_ns
+    world.wake_deadline_ns = t0 + 20_000_000
+    world._resumed = True                                   # what the SIGCONT handler sets
+    world.tick(t0 + 20_000_000)
+    assert world.pauses_drained == 1 and world.t_ns == t0
+    world.tick(t0 + 21_000_000)                             # nothing came: integrated, and the flag is spent
+    assert world.t_ns == t0 + 21_000_000
+    world.wake_deadline_ns = t0 + 41_000_000
+    world.tick(t0 + 41_000_000)
+    assert world.pauses_drained == 1 and world.t_ns == t0 + 41_000_000
+
+
+def _schedule(t_ns: int, stream: int, next_ns: int, period_ns: int) -> bytes:
+    return SAMPLE_SCHEDULE.pack(t_ns, stream, next_ns, period_ns)
+
+
+def test_a_periodic_reader_gets_one_measurement_the_lead_before_each_read_and_none_between():
+    world, inbox = wired_world()
+    lead_ns = int(world.config.emulator.measurement_lead_s * 1e9)
+    t0 = world.t_ns
+    first, period = t0 + 20_000_000, 20_000_000
+    inbox["crane_schedule"].put(_schedule(t0, 0, first, period))
+    world.tick(t0)
+    sent = world._pubs["measurement"].puts
+    assert sent == [] and world.next_deadline_ns(t0) == first - lead_ns
+    world.tick(t0 + 5_000_000)                   # a wake for something else: no measurement
+    assert sent == []
+    for k in range(3):
+        due = world.next_deadline_ns(world.t_ns)
+        assert due == first + k * period - lead_ns
+        world.tick(due)
+        assert len(sent) == k + 1
+        stamp = WORLD_MEASUREMENT.unpack(sent[-1])[0]
+        assert due - 1_000_000 < stamp <= due                     # the world's state at the wake
+    assert world.measurements_sent == 3 and world.schedules_received == 1
+    inbox["crane_schedule"].put(_schedule(world.t_ns, 0, 0, 0))  # cancelled: only the idle wake is left
+    world.tick(world.t_ns + 1_000_000)
+    assert world._reads == {} and world.next_deadline_ns(world.t_ns) == world.t_ns + world._wake_ns
+
+
+def test_a_single_read_is_served_once_and_a_stale_schedule_is_counted_not_served():
+    world, inbox = wired_world()
+    lead_ns = int(world.config.emulator.measurement_lead_s * 1e9)
+    t0 = world.t_ns
+    inbox["iiwa_schedule"].put(_schedule(t0, 0, t0 + 12_000_000, 0))
+    inbox["iiwa_schedule"].put(_schedule(t0, 0, t0 + 3600 * 10**9, 0))    # an hour ahead: not believed
+    inbox["iiwa_schedule"].put(b"\x00" * 5)                                # not a schedule
+    world.tick(t0)
+    assert world.bad_samples == 2 and world.next_deadline_ns(t0) == t0 + 12_000_000 - lead_ns
+    world.tick(t0 + 12_000_000 - lead_ns)
+    assert len(world._pubs["measurement"].puts) == 1 and world._reads == {}
+    world.tick(t0 + 40_000_000)
+    assert len(world._pubs["measurement"].puts) == 1
+
+
+def test_the_device_scheduler_puts_only_when_its_grid_starts_or_moves():
+    sink = _Sink()
+    reads = SampleScheduler(sink)
+    reads.periodic(0, 1_000_000_000, 20_000_000)
+    reads.periodic(0, 1_020_000_000, 20_000_000)          # the next read on the same grid: nothing sent
+    reads.periodic(0, 1_100_000_000, 20_000_000)
+    assert len(sink.puts) == 1
+    reads.periodic(0, 1_105_000_000, 20_000_000)          # resynced after falling behind: told again
+    reads.one_off(1, 2_000_000_000)
+    now = time.monotonic_ns()
+    origin = now - 1_005_000_000                          # a grid announced a second ago ...
+    reads.periodic(2, origin, 20_000_000)
+    reads.reannounce()                                    # ... told again from its next read (a world started late)
+    reads.cancel(0)
+    reads.cancel(0)                                       # (nothing left to cancel)
+    got = [SAMPLE_SCHEDULE.unpack(p)[1:] for p in sink.puts]
+    assert got[:4] == [(0, 1_000_000_000, 20_000_000), (0, 1_105_000_000, 20_000_000), (1, 2_000_000_000, 0),
+                       (2, origin, 20_000_000)]
+    for (stream, next_ns, period_ns), grid_ns in zip(got[4:6], (1_105_000_000, origin)):
+        assert period_ns == 20_000_000 and now <= next_ns < now + period_ns and (next_ns - grid_ns) % period_ns == 0
+    assert [g[0] for g in got[4:6]] == [0, 2]
+    assert got[6:] == [(0, 0, 0)]
 
 
 # --- the process ------------------------------------------------------------------------------------
@@ -201,10 +291,14 @@ class PlantProcess:
         self.measurement_sub = self.session.declare_subscriber(self.keys.world_measurement,
                                                                zenoh.handlers.RingChannel(1))
         self.arm_pub = self.session.declare_publisher(self.keys.arm_setpoint)
+
         self.drive_pub = self.session.declare_publisher(self.keys.drive_setpoint)
         if not _wait_alive(self.session, self.keys.alive("plant"), 15.0):
             self.close()
             raise AssertionError(f"plant did not come up: {self.stderr_path.read_text()[-2000:]}")
+        # read the world as the PLC does, every 20 ms: it sends a measurement just before each read
+        self.session.put(self.keys.sample_schedule("crane"),
+                         SAMPLE_SCHEDULE.pack(time.monotonic_ns(), 0, time.monotonic_ns() + 20_000_000, 20_000_000))
 
     def arm(self, x_m: float) -> None:
         y, z = HOME_POSE.position_m[1:]
