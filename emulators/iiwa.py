@@ -89,6 +89,11 @@ SERVO_TAU_BY_MODE_S = {"directservo": DIRECTSERVO_MIN_TRAJECTORY_S / 2 - SERVO_D
 CONFIG_PERIOD_S = 0.5
 #: a measurement is extrapolated with its velocity for at most this long (then held)
 MAX_EXTRAPOLATION_S = 0.02
+#: a state due with a measurement older than this (the application was paused past its read: the world
+#: sent that read's measurement long ago) waits FRESH_READ_NS for one asked for now -- the real robot reads
+#: its sensors when it builds the state, however late.  (A read on time sees one 2 ms old.)
+STALE_MEASUREMENT_NS = 10_000_000
+FRESH_READ_NS = 3_000_000
 #: a command this close to the last one checked by the inverse kinematics needs no new check (the
 #: reach is checked on every one): the IK costs ~0.35 ms, too much for every 4 ms command
 IK_RECHECK_M = 0.005
@@ -470,6 +475,7 @@ class IiwaEmulator(Emulator):
         self._meas_sub = None
         self._setpoint_pub = self._config_pub = self._truth_pub = self._rx_pub = self._tx_pub = None
         self._reads: SampleScheduler | None = None       # tells the world when the next state reads it
+        self._state_deferred = False                      # the due state waits for a fresh measurement
         self._pending_setpoint: tuple | None = None
         self._last_abc: tuple | None = None
         self._last_rotation = home_r
@@ -492,6 +498,7 @@ class IiwaEmulator(Emulator):
         self.setpoints_sent = 0
         self.socket_errors = 0
         self.ik_failures = 0
+        self.stale_reads = 0                # states that waited for a fresh measurement (after a pause)
         self.ik_checks = 0
         self._last_step_mm = self._last_step_rad = 0.0
         self.hazards = 0                 # executed steps beyond hazard_step_mm / hazard_step_rad
@@ -570,8 +577,7 @@ class IiwaEmulator(Emulator):
             return
         if (drained or self._undrained_ticks >= _MAX_UNDRAINED_TICKS) and self._watchdog(now_ns):
             return
-        if now_ns >= self.next_state_ns:
-            self._read_measurement()
+        if now_ns >= self.next_state_ns and not self._defer_for_fresh_measurement(now_ns):
             self._queue_state(now_ns)
             if self.config.profile == "stock":
                 # the published application sleeps a fixed time after each datagram: from its send
@@ -734,6 +740,20 @@ class IiwaEmulator(Emulator):
         self.meas_target_m = np.array(m[16:19])
         self.contact_force_N = np.array(m[19:22])
 
+    def _defer_for_fresh_measurement(self, now_ns: int) -> bool:
+        """Read the world for the due state; True (once per state) if what it has is stale: the world is
+        asked for a measurement now and the state waits :data:`FRESH_READ_NS` for it."""
+        self._read_measurement()
+        if self._state_deferred or self._reads is None or self.meas_t_ns is None \
+                or now_ns - self.meas_t_ns <= STALE_MEASUREMENT_NS:
+            self._state_deferred = False
+            return False
+        self._state_deferred = True
+        self.stale_reads += 1
+        self.next_state_ns = now_ns + FRESH_READ_NS
+        self._reads.one_off(0, self.next_state_ns)
+        return True
+
     def measured_position_m(self, now_ns: int) -> np.ndarray:
         """The flange position at ``now_ns``: the latest measurement, extrapolated with its velocity."""
         if self.meas_t_ns is None:
@@ -819,7 +839,7 @@ class IiwaEmulator(Emulator):
             "setpoints_sent": self.setpoints_sent,
             "force_spikes": self.force_faults.spikes,
             "socket_errors": self.socket_errors,
-            "ik_failures": self.ik_failures,
+            "ik_failures": self.ik_failures, "stale_reads": self.stale_reads,
             "ik_checks": self.ik_checks,
             "hazards": self.hazards,
             "largest_step_mm": round(self.largest_step_mm, 3),

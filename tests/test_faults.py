@@ -1090,6 +1090,8 @@ def test_pausing_an_emulator_or_all_of_them_is_a_link_delay_never_a_step_or_a_de
         # the world drained the set-points sent during each of its own pauses before integrating it
         world = last_status(run.mcap, "plant")
         run.marks.update(peak_force_N=round(float(crit["peak_force_N"]["measured"]), 2),
+                         velocity_error_rms_mps=(round(float(crit["velocity_error_rms_mps"]["measured"]), 5),
+                                                 crit["velocity_error_rms_mps"]["limit"]),
                          world={k: world.get(k) for k in ("pauses_drained", "late_arm_setpoints",
                                                            "late_drive_setpoints", "max_catchup_steps")})
         assert world["pauses_drained"] >= 4, "the world's four pauses (alone and with the others, 20 and 50 ms)"
