@@ -76,6 +76,24 @@ def stop_processes(procs: Iterable[subprocess.Popen | None], timeout_s: float = 
             proc.wait()
 
 
+def make_threads_realtime(pid: int, priority: int) -> str:
+    """SCHED_FIFO ``priority`` for every thread process ``pid`` has now (threads it starts later inherit
+    it); what was obtained, for the recording's ``realtime`` metadata."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        tids = [pid]
+    try:
+        for tid in tids:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:
+                continue                          # the thread ended meanwhile
+        return f"SCHED_FIFO {priority} ({len(tids)} threads)"
+    except (PermissionError, OSError, AttributeError) as exc:
+        return f"SCHED_OTHER ({exc.__class__.__name__})"
+
+
 class EmulatorSet:
     """A set of emulator processes on one bench.
 
@@ -174,19 +192,7 @@ class EmulatorSet:
         devices' real-time controllers; below the harness's control loop, above the recorder and the
         witness.  Where not permitted, they stay as they are."""
         for name, proc in self.processes.items():
-            try:
-                tids = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task")]
-            except OSError:
-                tids = [proc.pid]
-            try:
-                for tid in tids:
-                    try:
-                        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-                    except ProcessLookupError:
-                        continue                  # the thread ended meanwhile
-                self.realtime[name] = f"SCHED_FIFO {priority} ({len(tids)} threads)"
-            except (PermissionError, OSError, AttributeError) as exc:
-                self.realtime[name] = f"SCHED_OTHER ({exc.__class__.__name__})"
+            self.realtime[name] = make_threads_realtime(proc.pid, priority)
 
     def alive(self) -> dict[str, bool]:
         """Emulator name -> its liveliness token is currently declared."""

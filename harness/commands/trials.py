@@ -51,9 +51,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--live", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                         help="serve every recorded channel to the Foxglove app on ws://127.0.0.1:PORT (8765)")
     parser.add_argument("--no-emulator-realtime", dest="emulator_realtime", action="store_false",
-                        help="do not run the emulators' threads under SCHED_FIFO (by default they do, below the "
-                             "control loop: the devices keep their timing ahead of the "
-                             "recorder and the witness; measured: state jitter p99 0.6 ms instead of 6 ms)")
+                        help="do not run the emulators' and the recorder writer's threads under SCHED_FIFO (by "
+                             "default they do: the devices at 40, below the control loop -- they keep their timing "
+                             "ahead of the recorder and the witness; measured: state jitter p99 0.6 ms instead of "
+                             "6 ms --, the writer at 30 below them: its run-queue wait 24-26 ms/s instead of 63-98)")
     parser.add_argument("--attempts", type=int, default=DEFAULT_ATTEMPTS, metavar="N",
                         help="attempts per trial in all: an attempt whose bench conditions fail (INVALID) is run "
                              f"again until one is valid or N were run; every attempt is reported (default {DEFAULT_ATTEMPTS})")

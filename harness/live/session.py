@@ -32,7 +32,8 @@ log = logging.getLogger("rcbench.harness.live.session")
 
 EMULATORS = ("plant", "iiwa", "crane")
 CONTROL_RT_PRIORITY = 50     # the control loop ...
-EMULATOR_RT_PRIORITY = 40    # ... above the emulated devices' loops, which are above everything else
+EMULATOR_RT_PRIORITY = 40    # ... above the emulated devices' loops ...
+RECORDER_RT_PRIORITY = 30    # ... above the recorder's writer, which is above everything else
 ATTEMPT_JUDGE_TIMEOUT_S = 60.0
 START_TRIES = 3              # a move to the start pose stopped by the supervisor is tried again, 3 tries in all
 
@@ -133,6 +134,12 @@ class SuiteBench:
                                  default_attachments(suite.source_text), live_port=args.live,
                                  rope_m=suite.environment.rope_m)
         self.recorder.start()
+        if target.emulated and args.emulator_realtime:
+            # below the devices, above the bench's ordinary processes: as SCHED_OTHER its bursts (a batch
+            # every 20 ms) waited 63-98 ms/s on the run queue behind the FIFO devices and the witness
+            from rcbench.emulators.launcher import make_threads_realtime
+
+            self.realtime["recorder"] = make_threads_realtime(self.recorder.writer_pid, RECORDER_RT_PRIORITY)
         setup = target.setup
         self.iiwa = IiwaClient((target.robot_ip, target.robot_port), (target.pc_ip, target.pc_port),
                                kinematics=setup.kinematics)
