@@ -1096,8 +1096,9 @@ def test_pausing_an_emulator_or_all_of_them_is_a_link_delay_never_a_step_or_a_de
                                                            "late_drive_setpoints", "max_catchup_steps")})
         assert world["pauses_drained"] >= 4, "the world's four pauses (alone and with the others, 20 and 50 ms)"
         if failed:
-            # still open (issue 8.2): with the drain, 6 of 7 runs on 2026-12-22 met every criterion (peak
-            # 23.1-23.6 N); one peaked at 30.3 N against 29.6 N -- reported with its figures, never a pass
+            # still open (issue 8.2): 10 of 12 runs on 2026-12-22 (13:00) met every criterion; the two others
+            # missed the velocity error (0.0091, 0.0113 m/s > 0.009) after the iiwa's and the world's 20 ms
+            # pauses -- reported with its figures, never a pass
             pytest.xfail(f"issue 8.2 open: under the pauses the controllers' criteria failed: {failed} {run.marks}")
 
     # a paused device is a link delay: its datagrams and frames arrive late and bunched
