@@ -5,7 +5,8 @@ reads, per process and thread, the CPU time (``/proc/<pid>/task/<tid>/stat`` uti
 time spent runnable but not running (``/proc/<pid>/task/<tid>/schedstat``, second field).  From
 consecutive samples it reports per process: the mean CPU share (100 % = one core busy), the run-queue
 wait per second of wall time (mean and worst one-second window), and the CPU of its threads grouped by
-name (the Python main thread vs. Zenoh's runtime threads), so a figure says where the CPU goes.
+name (the Python main thread vs. Zenoh's runtime threads) with each group's wait, so a figure says where
+the CPU and the waiting go.
 
 Command line (per process, plus the worst second and the thread groups)::
 
