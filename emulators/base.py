@@ -223,7 +223,8 @@ class Emulator(ABC):
                 deadline = due
         if end_ns is not None:
             deadline = min(deadline, end_ns)
-        self.wake_deadline_ns = deadline       # how late the next wake is (a pause of this process)
+        # how late the next wake is (a pause of this process); a tick that ran past its deadline is not one
+        self.wake_deadline_ns = max(deadline, time.monotonic_ns())
         fds = [] if frozen else self.wait_fds()
         timeout_s = max(0.0, (deadline - time.monotonic_ns()) / 1e9)
         if fds:

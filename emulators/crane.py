@@ -436,6 +436,7 @@ class CraneEmulator(Emulator):
             self._pub_setpoint = s.declare_publisher(keys.drive_setpoint, express=True)
             self._pub_config = s.declare_publisher(keys.device_config(self.name))
             self._reads = SampleScheduler(s.declare_publisher(keys.sample_schedule(self.name), express=True))
+            self._reads.cancel(1, always=True)     # an earlier instance's feedback grid, if it had its own
             self._publish_config(time.monotonic_ns())
         # telemetry for the recording: wire events in batches (one put per batch), the truth at the
         # feedback period (a raw topic in the recording: one sample per message)
@@ -444,6 +445,8 @@ class CraneEmulator(Emulator):
         self._pub_tx = self.batch(s.declare_publisher(keys.wire_tx(self.name)))
 
     def teardown(self) -> None:
+        if self._reads is not None:
+            self._reads.cancel_all()
         for pub in (self._pub_position, self._pub_truth, self._pub_setpoint, self._pub_config, self._meas_sub):
             if pub is not None:
                 pub.undeclare()

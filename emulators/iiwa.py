@@ -94,6 +94,10 @@ MAX_EXTRAPOLATION_S = 0.02
 #: its sensors when it builds the state, however late.  (A read on time sees one 2 ms old.)
 STALE_MEASUREMENT_NS = 10_000_000
 FRESH_READ_NS = 3_000_000
+#: ... unless the world has been silent this long (stopped, gone): then waiting would only slow the states
+WORLD_SILENT_NS = 1_000_000_000
+#: SAMPLE_SCHEDULE streams: the states' reads, and the one fresh read a late state asks for
+READ_STREAM_STATES, READ_STREAM_FRESH = 0, 1
 #: a command this close to the last one checked by the inverse kinematics needs no new check (the
 #: reach is checked on every one): the IK costs ~0.35 ms, too much for every 4 ms command
 IK_RECHECK_M = 0.005
@@ -476,6 +480,7 @@ class IiwaEmulator(Emulator):
         self._setpoint_pub = self._config_pub = self._truth_pub = self._rx_pub = self._tx_pub = None
         self._reads: SampleScheduler | None = None       # tells the world when the next state reads it
         self._state_deferred = False                      # the due state waits for a fresh measurement
+        self._deferred_due_ns: int | None = None          # ... and when it was due (the fast profile's grid)
         self._pending_setpoint: tuple | None = None
         self._last_abc: tuple | None = None
         self._last_rotation = home_r
@@ -543,6 +548,8 @@ class IiwaEmulator(Emulator):
                    home_joints_rad=[round(v, 6) for v in self.q])
 
     def teardown(self) -> None:
+        if self._reads is not None:
+            self._reads.cancel_all()
         if self.sock is not None:
             self.sock.close()
             self.sock = None
@@ -573,25 +580,31 @@ class IiwaEmulator(Emulator):
         for arrival_ns, (payload, source) in self.rx_faults.due_with_time(now_ns):
             self._handle_command(now_ns, payload, source, arrival_ns)
         self._forward_setpoint()
-        if self.stopped:        # the application has ended: no state, no motion
+        if self.stopped:        # the application has ended: no state, no motion (and no more reads)
+            if self._reads is not None:
+                self._reads.cancel_all()
             return
         if (drained or self._undrained_ticks >= _MAX_UNDRAINED_TICKS) and self._watchdog(now_ns):
             return
         if now_ns >= self.next_state_ns and not self._defer_for_fresh_measurement(now_ns):
             self._queue_state(now_ns)
+            due_ns, self._deferred_due_ns = self._deferred_due_ns, None
             if self.config.profile == "stock":
                 # the published application sleeps a fixed time after each datagram: from its send
                 self.next_state_ns = time.monotonic_ns() + self._state_period_ns
             else:
-                # the modified ("fast") application keeps a fixed rate
+                # the modified ("fast") application keeps a fixed rate (a state that waited for a fresh
+                # measurement does not move it)
+                if due_ns is not None:
+                    self.next_state_ns = due_ns
                 self.next_state_ns += self._state_period_ns
                 if now_ns - self.next_state_ns > 10 * self._state_period_ns:
                     self.next_state_ns = now_ns + self._state_period_ns   # far behind: resync
             if self._reads is not None:          # the world sends its measurement just before
                 if self.config.profile == "stock":
-                    self._reads.one_off(0, self.next_state_ns)
+                    self._reads.one_off(READ_STREAM_STATES, self.next_state_ns)
                 else:
-                    self._reads.periodic(0, self.next_state_ns, self._state_period_ns)
+                    self._reads.periodic(READ_STREAM_STATES, self.next_state_ns, self._state_period_ns)
         for payload in self.tx_faults.due(now_ns):
             self._send(payload)
         if now_ns >= self._next_config_ns:
@@ -744,14 +757,16 @@ class IiwaEmulator(Emulator):
         """Read the world for the due state; True (once per state) if what it has is stale: the world is
         asked for a measurement now and the state waits :data:`FRESH_READ_NS` for it."""
         self._read_measurement()
-        if self._state_deferred or self._reads is None or self.meas_t_ns is None \
-                or now_ns - self.meas_t_ns <= STALE_MEASUREMENT_NS:
+        age_ns = None if self.meas_t_ns is None else now_ns - self.meas_t_ns
+        if self._state_deferred or self._reads is None or age_ns is None \
+                or not STALE_MEASUREMENT_NS < age_ns <= WORLD_SILENT_NS:
             self._state_deferred = False
             return False
         self._state_deferred = True
         self.stale_reads += 1
+        self._deferred_due_ns = self.next_state_ns
         self.next_state_ns = now_ns + FRESH_READ_NS
-        self._reads.one_off(0, self.next_state_ns)
+        self._reads.one_off(READ_STREAM_FRESH, self.next_state_ns)
         return True
 
     def measured_position_m(self, now_ns: int) -> np.ndarray:

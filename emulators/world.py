@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 from collections import deque
 from dataclasses import dataclass, fields, replace
@@ -70,6 +71,7 @@ PAUSE_DETECT_NS = 8_000_000          # this far past the deadline the loop slept
 #: new (at most DRAIN_MAX_NS), and only then integrates the pause -- each set-point at its own time.
 DRAIN_POLL_NS = 1_000_000
 DRAIN_MAX_NS = 10_000_000
+MIN_MEASUREMENT_LEAD_S = 0.0005
 MAX_MEASUREMENT_LEAD_S = 0.01
 #: a device's read is believed only this close to the world's clock (a stale or corrupt schedule is counted)
 SCHEDULE_WINDOW_NS = 10_000_000_000
@@ -105,8 +107,9 @@ class PlantEmulatorSettings:
         if not (self.tick_s <= self.wake_period_s <= TELEMETRY_BATCH_S):
             raise ValueError(f"wake_period_s must be in [tick_s, {TELEMETRY_BATCH_S:g}] s (the telemetry "
                              f"batches' period), got {self.wake_period_s}")
-        if not (0.0 <= self.measurement_lead_s <= MAX_MEASUREMENT_LEAD_S):
-            raise ValueError(f"measurement_lead_s must be in [0, {MAX_MEASUREMENT_LEAD_S:g}] s, "
+        if not (MIN_MEASUREMENT_LEAD_S <= self.measurement_lead_s <= MAX_MEASUREMENT_LEAD_S):
+            raise ValueError(f"measurement_lead_s must be in [{MIN_MEASUREMENT_LEAD_S:g}, {MAX_MEASUREMENT_LEAD_S:g}] "
+                             f"s (at least the Zenoh hop), "
                              f"got {self.measurement_lead_s}")
         if self.telemetry_period_s < self.tick_s:
             raise ValueError(f"telemetry_period_s must be >= tick_s, got {self.telemetry_period_s}")
@@ -282,7 +285,12 @@ class WorldEmulator(Emulator):
         #: (device, stream) -> [next read ns, period ns (0: that read only)]: when to send a measurement
         self._reads: dict[tuple[str, int], list[int]] = {}
         self._last_wake_ns: int | None = None
-        self._resumed = False                  # SIGCONT since the last wake (set by the signal handler)
+        self._planned_wake_ns = 0              # the loop's own next deadline (read by the schedule callback)
+        self._schedule_inbox: deque[tuple[str, bytes]] = deque()    # (device, SAMPLE_SCHEDULE bytes)
+        self._wake_r: int | None = None
+        self._wake_w: int | None = None
+        self._sigconts = 0                     # SIGCONTs received (the signal handler counts) ...
+        self._sigconts_seen = 0                # ... and those the loop has acted on
         # counters
         self.aligns = 0
         self.steps = 0
@@ -311,8 +319,14 @@ class WorldEmulator(Emulator):
         self._subs["iiwa_config"] = s.declare_subscriber(k.device_config("iiwa"), fifo(16))
         self._subs["crane_config"] = s.declare_subscriber(k.device_config("crane"), fifo(16))
         self._subs["control"] = s.declare_subscriber(k.control(self.name), fifo(16))
+        # the devices' reads: a callback (Zenoh's receive thread) queues each and wakes the loop through a
+        # pipe only when the read falls before the loop's own next wake (a robot's fresh read, 3 ms ahead)
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
         for device in SCHEDULED_DEVICES:
-            self._subs[f"{device}_schedule"] = s.declare_subscriber(k.sample_schedule(device), fifo(256))
+            self._subs[f"{device}_schedule"] = s.declare_subscriber(k.sample_schedule(device),
+                                                                    self._schedule_callback(device))
         self._pubs["measurement"] = s.declare_publisher(k.world_measurement, express=True)
         for name, key in (("force", k.contact_force), ("truth", k.plant_truth), ("ee", k.ee_position),
                           ("trolley", k.trolley_position)):
@@ -327,6 +341,30 @@ class WorldEmulator(Emulator):
         for pub in self._pubs.values():
             pub.undeclare()
         self._pubs.clear()
+        for fd in (self._wake_r, self._wake_w):
+            if fd is not None:
+                os.close(fd)
+        self._wake_r = self._wake_w = None
+
+    def wait_fds(self) -> list[int]:
+        return [] if self._wake_r is None else [self._wake_r]
+
+    def _schedule_callback(self, device: str):
+        inbox, lead_ns = self._schedule_inbox, self._lead_ns
+
+        def on_schedule(sample) -> None:        # (Zenoh's receive thread)
+            data = sample.payload.to_bytes()
+            inbox.append((device, data))
+            try:
+                next_ns = SAMPLE_SCHEDULE.unpack(data)[2]
+            except ValueError:
+                return                          # counted by the loop
+            if next_ns and next_ns - lead_ns < self._planned_wake_ns and self._wake_w is not None:
+                try:
+                    os.write(self._wake_w, b"!")
+                except (BlockingIOError, OSError):
+                    pass                        # already signalled (a full pipe) or closing
+        return on_schedule
 
     def on_faults_changed(self, old: FaultSettings, new: FaultSettings) -> None:
         self._warn_ignored_faults(new)
@@ -337,9 +375,10 @@ class WorldEmulator(Emulator):
         super().install_signal_handlers()
 
         def resumed(_signum, _frame) -> None:
-            self._resumed = True
+            self._sigconts += 1                 # (a counter: an increment is never lost to a reset)
 
         signal.signal(signal.SIGCONT, resumed)
+        signal.siginterrupt(signal.SIGCONT, False)    # the other threads' system calls restart
 
     def next_deadline_ns(self, now_ns: int) -> int:
         if self._drain_since_ns is not None:
@@ -347,7 +386,8 @@ class WorldEmulator(Emulator):
         deadline = (now_ns if self._last_wake_ns is None else self._last_wake_ns) + self._wake_ns
         for next_ns, _ in self._reads.values():
             deadline = min(deadline, next_ns - self._lead_ns)
-        return max(deadline, now_ns)
+        self._planned_wake_ns = deadline = max(deadline, now_ns)
+        return deadline
 
     def tick(self, now_ns: int) -> None:
         self.wakes += 1
@@ -369,8 +409,9 @@ class WorldEmulator(Emulator):
         :data:`PAUSE_DETECT_NS`): integrating the pause before they are read would hold the old set-points
         through it and then apply the new ones at once -- a physical step, where the devices saw none."""
         received = self.arm_setpoints + self.drive_setpoints
+        sigconts = self._sigconts
+        resumed, self._sigconts_seen = sigconts != self._sigconts_seen, sigconts   # (one drain covers them)
         if self._drain_since_ns is None:
-            resumed, self._resumed = self._resumed, False
             late = self.wake_deadline_ns is not None and now_ns - self.wake_deadline_ns >= PAUSE_DETECT_NS
             if not (resumed or late):
                 return False
@@ -481,22 +522,28 @@ class WorldEmulator(Emulator):
                     self.drive_moves += any(values[1:])
 
     def _poll_schedules(self, now_ns: int) -> None:
-        for device in SCHEDULED_DEVICES:
-            sub = self._subs[f"{device}_schedule"]
-            while (sample := sub.try_recv()) is not None:
-                try:
-                    _, stream, next_ns, period_ns = SAMPLE_SCHEDULE.unpack(sample.payload.to_bytes())
-                except ValueError:
-                    self.bad_samples += 1
-                    continue
-                if next_ns == 0:
-                    self._reads.pop((device, stream), None)        # the device no longer reads this stream
-                elif abs(next_ns - now_ns) > SCHEDULE_WINDOW_NS or not (
-                        period_ns == 0 or self._step_ns <= period_ns <= SCHEDULE_WINDOW_NS):
-                    self.bad_samples += 1
-                else:
-                    self._reads[(device, stream)] = [next_ns, period_ns]
-                    self.schedules_received += 1
+        if self._wake_r is not None:
+            try:
+                while os.read(self._wake_r, 4096):
+                    pass
+            except BlockingIOError:
+                pass
+        inbox = self._schedule_inbox
+        while inbox:
+            device, data = inbox.popleft()
+            try:
+                _, stream, next_ns, period_ns = SAMPLE_SCHEDULE.unpack(data)
+            except ValueError:
+                self.bad_samples += 1
+                continue
+            if next_ns == 0:
+                self._reads.pop((device, stream), None)        # the device no longer reads this stream
+            elif abs(next_ns - now_ns) > SCHEDULE_WINDOW_NS or not (
+                    period_ns == 0 or self._step_ns <= period_ns <= SCHEDULE_WINDOW_NS):
+                self.bad_samples += 1
+            else:
+                self._reads[(device, stream)] = [next_ns, period_ns]
+                self.schedules_received += 1
 
     def _reads_due(self, now_ns: int) -> bool:
         """True if a device reads within the lead from now (then a measurement goes out); each read served

@@ -401,6 +401,7 @@ class SampleScheduler:
         self.puts = 0
 
     def one_off(self, stream: int, next_ns: int) -> None:
+        self._grids.pop(stream, None)                     # (the world now holds this read on the stream)
         self._put(stream, next_ns, 0)
 
     def periodic(self, stream: int, next_ns: int, period_ns: int) -> None:
@@ -410,9 +411,16 @@ class SampleScheduler:
         self._grids[stream] = (next_ns, period_ns)
         self._put(stream, next_ns, period_ns)
 
-    def cancel(self, stream: int) -> None:
-        if self._grids.pop(stream, None) is not None:
+    def cancel(self, stream: int, always: bool = False) -> None:
+        """No more reads on ``stream``; put only if a grid was announced there, unless ``always`` (a new
+        device instance clearing what an earlier one may have left in the world)."""
+        if self._grids.pop(stream, None) is not None or always:
             self._put(stream, 0, 0)
+
+    def cancel_all(self) -> None:
+        """No more reads at all (the device stops: its grids would keep the world waking for nobody)."""
+        for stream in list(self._grids):
+            self.cancel(stream)
 
     def reannounce(self) -> None:
         """Every periodic grid again, from its next read on."""

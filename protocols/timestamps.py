@@ -30,9 +30,19 @@ def enable_kernel_timestamps(sock: socket.socket) -> bool:
         return False
 
 
-def realtime_offset_ns() -> int:
-    """CLOCK_REALTIME - CLOCK_MONOTONIC now (sample it once per drain of a socket or bus)."""
-    return time.time_ns() - time.monotonic_ns()
+def realtime_offset_ns(samples: int = 3) -> int:
+    """CLOCK_REALTIME - CLOCK_MONOTONIC now (sample it once per drain of a socket or bus): the realtime
+    read against the midpoint of the two monotonic reads around it, the tightest of ``samples`` -- a
+    preemption between two reads (a millisecond on a loaded machine) would otherwise shift every stamp
+    mapped with it by as much, and two datagrams that arrived microseconds apart could swap their order."""
+    best_width = best_offset = None
+    for _ in range(samples):
+        before = time.monotonic_ns()
+        real = time.time_ns()
+        after = time.monotonic_ns()
+        if best_width is None or after - before < best_width:
+            best_width, best_offset = after - before, real - (before + after) // 2
+    return best_offset
 
 
 def realtime_to_monotonic_ns(realtime_ns: int, now_monotonic_ns: int | None = None, offset_ns: int | None = None,

@@ -21,7 +21,8 @@ from rcbench.controllers import kinematics as kin
 from rcbench.emulators import iiwa as emu
 from rcbench.emulators.iiwa import CartesianServo, IiwaConfig
 from rcbench.emulators.launcher import stop_processes
-from rcbench.protocols.backplane import ARM_SETPOINT, WIRE_EVENT, WORLD_MEASUREMENT, BackplaneConfig, open_session
+from rcbench.protocols.backplane import (ARM_SETPOINT, SAMPLE_SCHEDULE, WIRE_EVENT, WORLD_MEASUREMENT, BackplaneConfig,
+                                         SampleScheduler, open_session)
 from rcbench.protocols.iiwa import HOME_POSE
 from samples import world_command
 
@@ -101,6 +102,31 @@ def _offline_robot(**config):
     robot = emu.IiwaEmulator(BackplaneConfig("iiwa-test-units"), IiwaConfig(seed=1, **config))
     robot._rx_pub, robot._setpoint_pub = _Collect(), _Collect()
     return robot
+
+
+class _NoSample:
+    def try_recv(self):
+        return None
+
+
+@pytest.mark.parametrize("age_ms, waits", [(2, False), (50, True), (2000, False)])
+def test_a_state_due_with_a_stale_measurement_waits_once_for_a_fresh_one(age_ms, waits):
+    """Paused past its read, the robot asks the world for a measurement now (its own stream, so a fast
+    profile's grid stays announced) and sends the state 3 ms later -- once; a fresh one (2 ms, the world's
+    lead) or a world silent for 2 s (stopped: waiting would only slow the states) sends it at once."""
+    robot = _offline_robot(profile="fast")
+    puts = _Collect()
+    robot._reads, robot._meas_sub = SampleScheduler(puts), _NoSample()
+    robot._reads.periodic(emu.READ_STREAM_STATES, 10**12, 4_000_000)
+    now = 10**12 + 40_000_000
+    robot.next_state_ns, robot.meas_t_ns = now - 1_000_000, now - age_ms * 1_000_000
+    assert robot._defer_for_fresh_measurement(now) is waits
+    if waits:
+        assert robot.next_state_ns == now + emu.FRESH_READ_NS and robot._deferred_due_ns == now - 1_000_000
+        assert SAMPLE_SCHEDULE.unpack(puts.items[-1])[1:] == (emu.READ_STREAM_FRESH, now + emu.FRESH_READ_NS, 0)
+        assert robot._defer_for_fresh_measurement(now + emu.FRESH_READ_NS) is False      # once
+        assert robot.stale_reads == 1
+    assert robot._reads._grids == {emu.READ_STREAM_STATES: (10**12, 4_000_000)}
 
 
 def test_every_48_byte_destination_is_executed_and_a_far_one_is_a_hazard():

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -13,7 +14,7 @@ import time
 import pytest
 
 from rcbench.controllers.plant import estimate_stiffness
-from rcbench.emulators.world import WorldEmulator
+from rcbench.emulators.world import PAUSE_DETECT_NS, WorldEmulator
 from rcbench.protocols.backplane import (
     ARM_SETPOINT, CONTACT_FORCE, DRIVE_SETPOINT, PLANT_TRUTH, SAMPLE_SCHEDULE, TROLLEY_POSITION, WORLD_MEASUREMENT,
     BackplaneConfig, SampleScheduler, open_session, split_world_measurement,
@@ -119,8 +120,7 @@ class _Sink:
 def wired_world() -> tuple[WorldEmulator, dict[str, _Inbox]]:
     """An offline world whose inputs are test-filled inboxes (tick() runs as in the process)."""
     world = offline_world()
-    inboxes = {k: _Inbox() for k in ("arm", "drive", "iiwa_config", "crane_config", "control", "iiwa_schedule",
-                                     "crane_schedule")}
+    inboxes = {k: _Inbox() for k in ("arm", "drive", "iiwa_config", "crane_config", "control")}
     world._subs.update(inboxes)
     world._pubs["measurement"] = _Sink()
     world._batches_by_name.update({k: _Sink() for k in ("force", "truth", "ee", "trolley")})
@@ -182,7 +182,7 @@ def test_a_stop_that_ends_on_time_is_drained_too():
     world, inbox = wired_world()
     t0 = world.t_ns
     world.wake_deadline_ns = t0 + 20_000_000
-    world._resumed = True                                   # what the SIGCONT handler sets
+    world._sigconts += 1                                    # what the SIGCONT handler does
     world.tick(t0 + 20_000_000)
     assert world.pauses_drained == 1 and world.t_ns == t0
     world.tick(t0 + 21_000_000)                             # nothing came: integrated, and the flag is spent
@@ -190,6 +190,38 @@ def test_a_stop_that_ends_on_time_is_drained_too():
     world.wake_deadline_ns = t0 + 41_000_000
     world.tick(t0 + 41_000_000)
     assert world.pauses_drained == 1 and world.t_ns == t0 + 41_000_000
+
+
+def test_a_wake_on_its_deadline_after_a_long_sleep_does_not_drain():
+    """20 ms asleep (the world's time 20 ms behind the wall clock) is no pause when the wake is on time, nor
+    is a tick that itself ran past the deadline (the base loop then records the later of the two)."""
+    world, inbox = wired_world()
+    t0 = world.t_ns
+    world.wake_deadline_ns = t0 + 20_000_000
+    world.tick(t0 + 20_000_000 + PAUSE_DETECT_NS - 1)
+    assert world.pauses_drained == 0 and world.t_ns == t0 + 27_000_000
+
+
+def test_a_read_before_the_loops_next_wake_wakes_it_through_its_pipe():
+    """A robot's fresh read 3 ms ahead must not wait for the world's next planned wake (up to 20 ms)."""
+    world, _ = wired_world()
+    world._wake_r, world._wake_w = os.pipe()
+    os.set_blocking(world._wake_r, False)
+    try:
+        t0 = world.t_ns
+        world.next_deadline_ns(t0)                        # planned: the idle wake, 20 ms ahead
+        callback = world._schedule_callback("iiwa")
+        callback(_Sample(_schedule(t0, 1, t0 + 30_000_000, 0)))      # after the planned wake: no signal
+        with pytest.raises(BlockingIOError):
+            os.read(world._wake_r, 16)
+        callback(_Sample(_schedule(t0, 1, t0 + 3_000_000, 0)))       # before it: the loop is woken
+        assert os.read(world._wake_r, 16) == b"!"
+        world.tick(t0)
+        lead_ns = world._lead_ns
+        assert world.next_deadline_ns(t0) == t0 + 3_000_000 - lead_ns and len(world._schedule_inbox) == 0
+    finally:
+        os.close(world._wake_r)
+        os.close(world._wake_w)
 
 
 def _schedule(t_ns: int, stream: int, next_ns: int, period_ns: int) -> bytes:
@@ -201,7 +233,7 @@ def test_a_periodic_reader_gets_one_measurement_the_lead_before_each_read_and_no
     lead_ns = int(world.config.emulator.measurement_lead_s * 1e9)
     t0 = world.t_ns
     first, period = t0 + 20_000_000, 20_000_000
-    inbox["crane_schedule"].put(_schedule(t0, 0, first, period))
+    world._schedule_inbox.append(("crane", _schedule(t0, 0, first, period)))
     world.tick(t0)
     sent = world._pubs["measurement"].puts
     assert sent == [] and world.next_deadline_ns(t0) == first - lead_ns
@@ -215,7 +247,7 @@ def test_a_periodic_reader_gets_one_measurement_the_lead_before_each_read_and_no
         stamp = WORLD_MEASUREMENT.unpack(sent[-1])[0]
         assert due - 1_000_000 < stamp <= due                     # the world's state at the wake
     assert world.measurements_sent == 3 and world.schedules_received == 1
-    inbox["crane_schedule"].put(_schedule(world.t_ns, 0, 0, 0))  # cancelled: only the idle wake is left
+    world._schedule_inbox.append(("crane", _schedule(world.t_ns, 0, 0, 0)))   # cancelled: the idle wake is left
     world.tick(world.t_ns + 1_000_000)
     assert world._reads == {} and world.next_deadline_ns(world.t_ns) == world.t_ns + world._wake_ns
 
@@ -224,9 +256,9 @@ def test_a_single_read_is_served_once_and_a_stale_schedule_is_counted_not_served
     world, inbox = wired_world()
     lead_ns = int(world.config.emulator.measurement_lead_s * 1e9)
     t0 = world.t_ns
-    inbox["iiwa_schedule"].put(_schedule(t0, 0, t0 + 12_000_000, 0))
-    inbox["iiwa_schedule"].put(_schedule(t0, 0, t0 + 3600 * 10**9, 0))    # an hour ahead: not believed
-    inbox["iiwa_schedule"].put(b"\x00" * 5)                                # not a schedule
+    world._schedule_inbox.append(("iiwa", _schedule(t0, 0, t0 + 12_000_000, 0)))
+    world._schedule_inbox.append(("iiwa", _schedule(t0, 0, t0 + 3600 * 10**9, 0)))   # an hour ahead: not believed
+    world._schedule_inbox.append(("iiwa", b"\x00" * 5))                               # not a schedule
     world.tick(t0)
     assert world.bad_samples == 2 and world.next_deadline_ns(t0) == t0 + 12_000_000 - lead_ns
     world.tick(t0 + 12_000_000 - lead_ns)
@@ -253,8 +285,9 @@ def test_the_device_scheduler_puts_only_when_its_grid_starts_or_moves():
     got = [SAMPLE_SCHEDULE.unpack(p)[1:] for p in sink.puts]
     assert got[:4] == [(0, 1_000_000_000, 20_000_000), (0, 1_105_000_000, 20_000_000), (1, 2_000_000_000, 0),
                        (2, origin, 20_000_000)]
+    after = time.monotonic_ns()
     for (stream, next_ns, period_ns), grid_ns in zip(got[4:6], (1_105_000_000, origin)):
-        assert period_ns == 20_000_000 and now <= next_ns < now + period_ns and (next_ns - grid_ns) % period_ns == 0
+        assert period_ns == 20_000_000 and now <= next_ns < after + period_ns and (next_ns - grid_ns) % period_ns == 0
     assert [g[0] for g in got[4:6]] == [0, 2]
     assert got[6:] == [(0, 0, 0)]
 
