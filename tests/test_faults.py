@@ -1096,8 +1096,8 @@ def test_pausing_an_emulator_or_all_of_them_is_a_link_delay_never_a_step_or_a_de
                                                            "late_drive_setpoints", "max_catchup_steps")})
         assert world["pauses_drained"] >= 4, "the world's four pauses (alone and with the others, 20 and 50 ms)"
         if failed:
-            # still open (issue 8.2): 10 of 12 runs on 2026-12-22 (13:00) met every criterion; the two others
-            # missed the velocity error (0.0091, 0.0113 m/s > 0.009) after the iiwa's and the world's 20 ms
+            # still open (issue 8.2): 7 of 8 runs on 2026-12-22 (14:12) met every criterion; the eighth missed
+            # the velocity error (0.0112 m/s > 0.009), the excess after the iiwa's and the world's 20 ms
             # pauses -- reported with its figures, never a pass
             pytest.xfail(f"issue 8.2 open: under the pauses the controllers' criteria failed: {failed} {run.marks}")
 
