@@ -500,7 +500,6 @@ class CraneEmulator(Emulator):
             self._sync_drives(now_ns)
         self._publish_physics(now_ns)         # before the status frame clears the per-status flags
         self._transmit(now_ns)
-        self._announce_reads()
         if self._pub_config is not None and now_ns >= self._next_config_ns:
             self._publish_config(now_ns)
 
@@ -605,7 +604,6 @@ class CraneEmulator(Emulator):
 
         # CLOCK_REALTIME (the kernel's receive stamp) -> CLOCK_MONOTONIC offset, once per drain.
         offset_ns = realtime_offset_ns()
-        delayed = bool(self.faults.delay_s or self.faults.jitter_s)
         drained = False
         for _ in range(MAX_RX_PER_TICK):
             try:
@@ -619,11 +617,11 @@ class CraneEmulator(Emulator):
             if not msg.is_extended_id and msg.arbitration_id in proto.PLC_TX_IDS:
                 self.counters["rx_echoes"] += 1        # our own frames, echoed by udp_multicast
                 continue
-            stamp = _monotonic_stamp(msg.timestamp, offset_ns, now_ns)
-            self._rx_faults.submit(stamp, (stamp, msg), self.faults)
-        deliver_ns = max(now_ns, time.monotonic_ns())
-        for stamp, msg in self._rx_faults.due(deliver_ns):
-            self._handle_frame(deliver_ns if delayed else stamp, msg)
+            self._rx_faults.submit(_monotonic_stamp(msg.timestamp, offset_ns, now_ns), msg, self.faults)
+        # a frame's stamp is its arrival on the wire -- the kernel's, plus any injected bus delay -- as a CAN
+        # controller's hardware stamp would be: never when this loop got round to it
+        for arrival_ns, msg in self._rx_faults.due_with_time(max(now_ns, time.monotonic_ns())):
+            self._handle_frame(arrival_ns, msg)
         return drained
 
     def _handle_frame(self, t_ns: int, msg) -> None:
@@ -830,7 +828,8 @@ class CraneEmulator(Emulator):
 
     def _announce_reads(self) -> None:
         """Tell the world when the drives are read next: the status and the position-feedback cycles (one
-        grid when they coincide, as with the DBC's 20 ms each).  A put only when a grid starts or moves."""
+        grid when they coincide, as with the DBC's 20 ms each); called when a cycle's deadline advances, and
+        the scheduler puts only when a grid starts or moves."""
         if self._reads is None:
             return
         status_period_ns = int(self.config.status_period_s * 1e9)
@@ -851,6 +850,7 @@ class CraneEmulator(Emulator):
 
     # --- transmit, publish -------------------------------------------------------------------
     def _transmit(self, now_ns: int) -> None:
+        grids_moved = now_ns >= self._next_status_ns or now_ns >= self._next_feedback_ns
         if now_ns >= self._next_status_ns:
             self._next_status_ns = _next_deadline(self._next_status_ns, now_ns, self.config.status_period_s)
             status = CraneStatus(self.state, self.reported_faults(), self.limits(), self.counters["rx_crc"],
@@ -868,6 +868,8 @@ class CraneEmulator(Emulator):
             self._feedback_counter = proto.next_counter(self._feedback_counter)
             for frame in proto.encode_feedback(position):
                 self._tx_faults.submit(now_ns, frame, self.faults)
+        if grids_moved:
+            self._announce_reads()
         for can_id, data in self._tx_faults.due(now_ns):
             self._send(can_id, data)
 

@@ -479,8 +479,8 @@ class IiwaEmulator(Emulator):
         self._meas_sub = None
         self._setpoint_pub = self._config_pub = self._truth_pub = self._rx_pub = self._tx_pub = None
         self._reads: SampleScheduler | None = None       # tells the world when the next state reads it
-        self._state_deferred = False                      # the due state waits for a fresh measurement
-        self._deferred_due_ns: int | None = None          # ... and when it was due (the fast profile's grid)
+        #: when the state now waiting for a fresh measurement was due (None: none waits; the fast grid)
+        self._deferred_due_ns: int | None = None
         self._pending_setpoint: tuple | None = None
         self._last_abc: tuple | None = None
         self._last_rotation = home_r
@@ -758,11 +758,9 @@ class IiwaEmulator(Emulator):
         asked for a measurement now and the state waits :data:`FRESH_READ_NS` for it."""
         self._read_measurement()
         age_ns = None if self.meas_t_ns is None else now_ns - self.meas_t_ns
-        if self._state_deferred or self._reads is None or age_ns is None \
+        if self._deferred_due_ns is not None or self._reads is None or age_ns is None \
                 or not STALE_MEASUREMENT_NS < age_ns <= WORLD_SILENT_NS:
-            self._state_deferred = False
             return False
-        self._state_deferred = True
         self.stale_reads += 1
         self._deferred_due_ns = self.next_state_ns
         self.next_state_ns = now_ns + FRESH_READ_NS

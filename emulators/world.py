@@ -10,15 +10,15 @@ and CAN with the harness, and exchange set-points and measurements with this wor
 Time is the wall clock (CLOCK_MONOTONIC).  The loop wakes when a device is about to read the world
 (below), at least every ``wake_period_s`` (20 ms), and integrates the steps up to now; after a pause of
 this process (SIGSTOP, the host stealing the CPU: a wake :data:`PAUSE_DETECT_NS` past the deadline it
-slept for, or a SIGCONT) it integrates the elapsed time in the same fixed steps with the last inputs held — as the real world goes on while a link
-is silent — never one big step and never frozen.  Before it integrates its own pause it drains the
+slept for, or a SIGCONT) it integrates the elapsed time in the same fixed steps with the last inputs
+held — as the real world goes on while a link is silent — never one big step and never frozen.  Before it integrates its own pause it drains the
 set-points the devices sent meanwhile (they come in through the Zenoh threads just after it resumes), so
 each one acts at its own time (:data:`PAUSE_DETECT_NS`).  Only a pause beyond ``max_catchup_s`` (a
 debugger) loses the older time.  A set-point carries the time its device received it and is applied after the
 device's dead time (the arm servo's 5 ms, the drive's), so the Zenoh hop and this loop's wake period
-do not change the physics, however long the loop slept (every set-point read at a wake was
-received after the previous one, so its apply time lies ahead of the world's time); a set-point that arrives later than that
-(its device was paused) is applied at the next step: to the world, a paused device is a link delay.
+do not change the physics, however long the loop slept (every set-point read at a wake was received
+after the previous one, so its apply time lies ahead of the world's time); a set-point that arrives
+later than that (its device was paused) is applied at the next step: to the world, a paused device is a link delay.
 A device that sent no set-point holds its last.
 
 Outputs: the measurements to the devices (one :data:`WORLD_MEASUREMENT` for both), each sent
@@ -26,9 +26,10 @@ Outputs: the measurements to the devices (one :data:`WORLD_MEASUREMENT` for both
 (:data:`SAMPLE_SCHEDULE`: the iiwa application each state, the PLC its status and feedback cycles), so
 the measurements cross the backplane at the devices' own rates (≈ 80 a second with the stock profiles)
 instead of on every wake.  The recorded telemetry: ``Keys.contact_force`` every ``telemetry_period_s``
-of world time and with every measurement (the force the devices were sent, same stamp), ``Keys.plant_truth``, ``Keys.ee_position`` and ``Keys.trolley_position`` (same layouts as
-before) every ``telemetry_period_s`` of world time, all sent in
-batches of :data:`TELEMETRY_BATCH_S` (one Zenoh put per batch: :class:`SampleBatch`).  The world keeps the backplane name ``plant`` (keys ``rcbench/<bench>/plant/...``,
+of world time and with every measurement (the force the devices were sent, same stamp);
+``Keys.plant_truth``, ``Keys.ee_position`` and ``Keys.trolley_position`` (same layouts as before) every
+``telemetry_period_s`` of world time; all sent in batches of :data:`TELEMETRY_BATCH_S` (one Zenoh put
+per batch: :class:`SampleBatch`).  The world keeps the backplane name ``plant`` (keys ``rcbench/<bench>/plant/...``,
 its liveliness token, the ``align`` control): it is the plant grown into the world, and a harness that
 knows the plant needs no change.  ``rcbench emulate world`` and ``rcbench emulate plant`` start it.
 
@@ -286,7 +287,8 @@ class WorldEmulator(Emulator):
         self._reads: dict[tuple[str, int], list[int]] = {}
         self._last_wake_ns: int | None = None
         self._planned_wake_ns = 0              # the loop's own next deadline (read by the schedule callback)
-        self._schedule_inbox: deque[tuple[str, bytes]] = deque()    # (device, SAMPLE_SCHEDULE bytes)
+        #: (device, SAMPLE_SCHEDULE values, or None for a payload that is not one), from the callback
+        self._schedule_inbox: deque[tuple[str, tuple | None]] = deque()
         self._wake_r: int | None = None
         self._wake_w: int | None = None
         self._sigconts = 0                     # SIGCONTs received (the signal handler counts) ...
@@ -353,12 +355,13 @@ class WorldEmulator(Emulator):
         inbox, lead_ns = self._schedule_inbox, self._lead_ns
 
         def on_schedule(sample) -> None:        # (Zenoh's receive thread)
-            data = sample.payload.to_bytes()
-            inbox.append((device, data))
             try:
-                next_ns = SAMPLE_SCHEDULE.unpack(data)[2]
+                values = SAMPLE_SCHEDULE.unpack(sample.payload.to_bytes())
             except ValueError:
-                return                          # counted by the loop
+                inbox.append((device, None))    # counted by the loop
+                return
+            inbox.append((device, values))
+            next_ns = values[2]
             if next_ns and next_ns - lead_ns < self._planned_wake_ns and self._wake_w is not None:
                 try:
                     os.write(self._wake_w, b"!")
@@ -530,12 +533,11 @@ class WorldEmulator(Emulator):
                 pass
         inbox = self._schedule_inbox
         while inbox:
-            device, data = inbox.popleft()
-            try:
-                _, stream, next_ns, period_ns = SAMPLE_SCHEDULE.unpack(data)
-            except ValueError:
+            device, values = inbox.popleft()
+            if values is None:
                 self.bad_samples += 1
                 continue
+            _, stream, next_ns, period_ns = values
             if next_ns == 0:
                 self._reads.pop((device, stream), None)        # the device no longer reads this stream
             elif abs(next_ns - now_ns) > SCHEDULE_WINDOW_NS or not (

@@ -233,7 +233,7 @@ def test_a_periodic_reader_gets_one_measurement_the_lead_before_each_read_and_no
     lead_ns = int(world.config.emulator.measurement_lead_s * 1e9)
     t0 = world.t_ns
     first, period = t0 + 20_000_000, 20_000_000
-    world._schedule_inbox.append(("crane", _schedule(t0, 0, first, period)))
+    world._schedule_callback("crane")(_Sample(_schedule(t0, 0, first, period)))
     world.tick(t0)
     sent = world._pubs["measurement"].puts
     assert sent == [] and world.next_deadline_ns(t0) == first - lead_ns
@@ -247,7 +247,7 @@ def test_a_periodic_reader_gets_one_measurement_the_lead_before_each_read_and_no
         stamp = WORLD_MEASUREMENT.unpack(sent[-1])[0]
         assert due - 1_000_000 < stamp <= due                     # the world's state at the wake
     assert world.measurements_sent == 3 and world.schedules_received == 1
-    world._schedule_inbox.append(("crane", _schedule(world.t_ns, 0, 0, 0)))   # cancelled: the idle wake is left
+    world._schedule_callback("crane")(_Sample(_schedule(world.t_ns, 0, 0, 0)))   # cancelled: the idle wake is left
     world.tick(world.t_ns + 1_000_000)
     assert world._reads == {} and world.next_deadline_ns(world.t_ns) == world.t_ns + world._wake_ns
 
@@ -256,9 +256,9 @@ def test_a_single_read_is_served_once_and_a_stale_schedule_is_counted_not_served
     world, inbox = wired_world()
     lead_ns = int(world.config.emulator.measurement_lead_s * 1e9)
     t0 = world.t_ns
-    world._schedule_inbox.append(("iiwa", _schedule(t0, 0, t0 + 12_000_000, 0)))
-    world._schedule_inbox.append(("iiwa", _schedule(t0, 0, t0 + 3600 * 10**9, 0)))   # an hour ahead: not believed
-    world._schedule_inbox.append(("iiwa", b"\x00" * 5))                               # not a schedule
+    world._schedule_callback("iiwa")(_Sample(_schedule(t0, 0, t0 + 12_000_000, 0)))
+    world._schedule_callback("iiwa")(_Sample(_schedule(t0, 0, t0 + 3600 * 10**9, 0)))   # an hour ahead: not believed
+    world._schedule_callback("iiwa")(_Sample(b"\x00" * 5))                               # not a schedule
     world.tick(t0)
     assert world.bad_samples == 2 and world.next_deadline_ns(t0) == t0 + 12_000_000 - lead_ns
     world.tick(t0 + 12_000_000 - lead_ns)
