@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import struct
 import time
 from dataclasses import dataclass, field
@@ -78,6 +79,10 @@ class BackplaneConfig:
             "listen": {"endpoints": listen},
             "connect": {"endpoints": connect},
             "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
+            # a put is written to the socket by the thread that makes it, not handed to a Zenoh tx
+            # thread (one wake fewer per sample on the bench's two CPUs); messages are never larger
+            # than one batch (SampleBatch.MAX_BYTES), so the transport's lack of fragmentation is moot
+            "transport": {"unicast": {"lowlatency": True, "qos": {"enabled": False}}},
         }
 
     @property
@@ -90,9 +95,17 @@ class BackplaneConfig:
 #: doubling up to 1 s, for a peer that does not exist (a role not run) costs nothing measurable
 CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}
 
+#: Zenoh's runtimes (RON, read from the environment once per process, at its first session): all of
+#: them on one worker thread.  By default a process runs five pools (rx with two workers); a received
+#: sample then woke two threads and every timer a third, and each wake on the bench's two CPUs costs
+#: ~20-50 us on the run queue.  A user's own ``ZENOH_RUNTIME`` is left as it is.
+ZENOH_RUNTIME = "(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app), " \
+                "acc: (handover: app), net: (handover: app))"
+
 
 def open_session(config: BackplaneConfig, role: str | None):
     """Open a Zenoh session for a process of ``role`` (see :data:`ROLE_PORT_OFFSET`)."""
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     import zenoh  # imported here so that pure-maths users of protocols/ need not load Zenoh
 
     if role is not None and role not in ROLE_PORT_OFFSET:
