@@ -438,16 +438,16 @@ class CraneEmulator(Emulator):
             self._reads = SampleScheduler(s.declare_publisher(keys.sample_schedule(self.name), express=True))
             self._reads.cancel(1, always=True)     # an earlier instance's feedback grid, if it had its own
             self._publish_config(time.monotonic_ns())
-        # telemetry for the recording: wire events in batches (one put per batch), the truth at the
-        # feedback period (a raw topic in the recording: one sample per message)
-        self._pub_truth = s.declare_publisher(keys.truth(self.name))
+        # telemetry for the recording, in batches (one put per batch): wire events, and the truth at the
+        # feedback period (the recorder stores each sample as a message of its own)
+        self._pub_truth = self.batch(s.declare_publisher(keys.truth(self.name)))
         self._pub_rx = self.batch(s.declare_publisher(keys.wire_rx(self.name)))
         self._pub_tx = self.batch(s.declare_publisher(keys.wire_tx(self.name)))
 
     def teardown(self) -> None:
         if self._reads is not None:
             self._reads.cancel_all()
-        for pub in (self._pub_position, self._pub_truth, self._pub_setpoint, self._pub_config, self._meas_sub):
+        for pub in (self._pub_position, self._pub_setpoint, self._pub_config, self._meas_sub):
             if pub is not None:
                 pub.undeclare()
         self._pub_position = self._pub_truth = self._pub_rx = self._pub_tx = None
@@ -910,7 +910,7 @@ class CraneEmulator(Emulator):
             t_ns, x = self._meas_t_ns, [self._meas_x_m[a] for a in AXES]
         else:
             return
-        self._pub_truth.put(proto.CRANE_TRUTH.pack(
+        self._pub_truth.add(now_ns, proto.CRANE_TRUTH.pack(
             t_ns, int(self.state), int(self.reported_faults()),
             *(d[a].cmd_mps for a in AXES), *(d[a].v_mps for a in AXES), *x))
 

@@ -535,7 +535,7 @@ class IiwaEmulator(Emulator):
         self._reads = SampleScheduler(s.declare_publisher(self.keys.sample_schedule(self.name), express=True))
         # telemetry for the recording: wire events in batches (one put per batch), the truth with each
         # state (a raw topic in the recording: one sample per message)
-        self._truth_pub = s.declare_publisher(self.keys.truth(self.name))
+        self._truth_pub = self.batch(s.declare_publisher(self.keys.truth(self.name)))
         self._rx_pub = self.batch(s.declare_publisher(self.keys.wire_rx(self.name)))
         self._tx_pub = self.batch(s.declare_publisher(self.keys.wire_tx(self.name)))
         self._publish_config()
@@ -820,7 +820,7 @@ class IiwaEmulator(Emulator):
     def _publish_truth(self, now_ns: int, p: np.ndarray) -> None:
         cmd = self.meas_target_m
         v = self.meas_velocity_mps
-        self._truth_pub.put(IIWA_TRUTH.pack(
+        self._truth_pub.add(now_ns, IIWA_TRUTH.pack(
             now_ns, float(cmd[0]), float(cmd[1]), float(cmd[2]), float(p[0]), float(p[1]), float(p[2]),
             float(v[0]), float(v[1]), float(v[2]), float(self.contact_force_N[0]), float(self.reported_force_x_N),
             1 if self.client is not None else 0))

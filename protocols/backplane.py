@@ -74,16 +74,22 @@ class BackplaneConfig:
         else:
             listen = [self.endpoint(role)] if role else []
             connect = [self.endpoint(r) for r in ROLE_PORT_OFFSET if r != role]
-        return {
+        config = {
             "mode": "peer",
             "listen": {"endpoints": listen},
             "connect": {"endpoints": connect},
             "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
-            # a put is written to the socket by the thread that makes it, not handed to a Zenoh tx
-            # thread (one wake fewer per sample on the bench's two CPUs); messages are never larger
-            # than one batch (SampleBatch.MAX_BYTES), so the transport's lack of fragmentation is moot
-            "transport": {"unicast": {"lowlatency": True, "qos": {"enabled": False}}},
         }
+        if role in EMULATOR_NAMES:
+            # Between the world and the devices (the hot links: set-points, measurements, read
+            # schedules, all < 100 bytes), a put is written to the socket by the thread that makes it
+            # instead of waking a Zenoh tx thread: one wake fewer per sample on the bench's two CPUs.
+            # Only there: Zenoh's low-latency transport is used when both ends ask for it, and it does
+            # not fragment -- measured here, it lost 2 of 50 puts of 60 kB and a 400 kB one cut the
+            # link -- so every other process (the recorder's batches, a tool's arbitrary input) keeps the
+            # default transport with each of them.
+            config["transport"] = {"unicast": {"lowlatency": True, "qos": {"enabled": False}}}
+        return config
 
     @property
     def keys(self) -> "Keys":

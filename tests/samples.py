@@ -7,7 +7,7 @@ from __future__ import annotations
 from rcbench.harness.recording import schema as rs
 def split_samples(bench: str, key: str, payload: bytes) -> list[bytes]:
     topic = rs.TOPIC_BY_NAME[rs.topic_for_key(bench, key)]
-    size = topic.layout.size if topic.layout is not None else 0
+    size = topic.sample_layout.size if topic.sample_layout is not None else 0
     if size and payload and len(payload) % size == 0:
         return [payload[i:i + size] for i in range(0, len(payload), size)]
     return [payload]

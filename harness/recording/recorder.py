@@ -559,10 +559,13 @@ class _Writer:
                 self.derive(self.decoder.cycle(t_ns, t_ns + self.clock.offset_ns, payload))
 
     def zenoh_sample(self, t_ns: int, key: str, payload: bytes) -> None:
+        """One Zenoh sample, received at ``t_ns``: a batch of a fixed layout (``backplane.SampleBatch``)
+        becomes one message per sample, each at its own time (its ``t_ns`` field, the source's
+        CLOCK_MONOTONIC), not the batch's arrival -- on Foxglove's timeline the samples of a 50 ms batch
+        do not pile up at its end; a single sample keeps its arrival time."""
         self.zenoh_samples += 1
         topic_name = rs.topic_for_key(self.bench, key)
         topic = rs.TOPIC_BY_NAME[topic_name]
-        self.derive(self.decoder.telemetry(topic_name, t_ns, payload))
         if topic_name.endswith("/events"):
             log_msg = rs.emulator_event_to_log(payload, key.split("/")[2], t_ns)
             self.write(topic_name, t_ns, log_msg)
@@ -570,22 +573,30 @@ class _Writer:
             if utc is not None:
                 self.write(rs.LOG_TOPIC, t_ns, utc)
             return
-        elif topic.layout is not None and len(payload) != topic.layout.size:
-            size = topic.layout.size
-            if payload and len(payload) % size == 0:     # a batch (backplane.SampleBatch): one message each
-                # each at its own time (its t_ns field, the source's CLOCK_MONOTONIC), not the batch's
-                # arrival: on Foxglove's timeline the samples of a 50 ms batch do not pile up at its end
-                stamped = topic.layout.fields[0] == ("t_ns", "q")
-                for i in range(0, len(payload), size):
-                    sample = payload[i:i + size]
-                    own_ns = struct.unpack_from("<q", sample)[0] if stamped else t_ns
-                    self.write(topic_name, own_ns if abs(own_ns - t_ns) < BATCH_STAMP_WINDOW_NS else t_ns, sample)
-                return
+        layout = topic.sample_layout
+        if layout is None:
+            self._zenoh_one(topic, key, t_ns, payload)
+            return
+        size = layout.size
+        if not payload or len(payload) % size:      # counted, kept as it came, never decoded
             self.zenoh_mismatched += 1
-            topic_name, payload = "/zenoh/other", rs.encode_raw(key, payload)
-        elif topic.schema_name == "rcbench/RawSample":
-            payload = rs.encode_raw(key, payload)
-        self.write(topic_name, t_ns, payload)
+            raw_topic = topic.name if topic.layout is None else "/zenoh/other"
+            self.write(raw_topic, t_ns, rs.encode_raw(key, payload))
+            return
+        if len(payload) == size:
+            self._zenoh_one(topic, key, t_ns, payload)
+            return
+        stamped = layout.fields[0] == ("t_ns", "q")
+        for i in range(0, len(payload), size):
+            sample = payload[i:i + size]
+            own_ns = struct.unpack_from("<q", sample)[0] if stamped else t_ns
+            self._zenoh_one(topic, key, own_ns if abs(own_ns - t_ns) < BATCH_STAMP_WINDOW_NS else t_ns, sample)
+
+    def _zenoh_one(self, topic: rs.Topic, key: str, t_ns: int, payload: bytes) -> None:
+        """One sample: what is decoded from it, and the sample itself (a raw topic's with its key)."""
+        self.derive(self.decoder.telemetry(topic.name, t_ns, payload))
+        raw = topic.schema_name == "rcbench/RawSample"
+        self.write(topic.name, t_ns, rs.encode_raw(key, payload) if raw else payload)
 
     def check_clock(self) -> None:
         drift = self.clock.check()

@@ -119,7 +119,9 @@ STATUS_SCHEMA = {"title": "rcbench.Status", "type": "object",
 @dataclass(frozen=True)
 class Topic:
     """One MCAP channel.  ``layout``: the whole message is this fixed layout (bulk-decodable);
-    ``prefix``: the message starts with this fixed layout followed by ``uint8[] data``."""
+    ``prefix``: the message starts with this fixed layout followed by ``uint8[] data``; ``raw_layout``:
+    a raw topic's data is one sample of this layout (its publisher batches them, see
+    :attr:`sample_layout`)."""
 
     name: str
     schema_name: str
@@ -130,6 +132,13 @@ class Topic:
     prefix: SampleLayout | None = None
     rate: str = ""                # for the README's topic table
     purpose: str = ""
+    raw_layout: SampleLayout | None = None
+
+    @property
+    def sample_layout(self) -> SampleLayout | None:
+        """The layout of one sample of what is published on this topic's key: a Zenoh payload that is
+        several of them back to back is a batch (``backplane.SampleBatch``), recorded one message each."""
+        return self.layout or self.raw_layout
 
     @property
     def schema_bytes(self) -> bytes:
@@ -171,9 +180,10 @@ def _json(name: str, schema: dict) -> Topic:
 RAW_TELEMETRY_SCHEMA = "string key\nuint8[] data\n"
 
 
-def _raw(name: str) -> Topic:
-    """A Zenoh sample of no known layout: its key expression and the payload bytes."""
-    return Topic(name, "rcbench/RawSample", "ros1msg", "ros1", RAW_TELEMETRY_SCHEMA)
+def _raw(name: str, layout: SampleLayout | None = None) -> Topic:
+    """A Zenoh sample kept as it came (its key expression and the payload bytes), decoded elsewhere with
+    ``layout`` if it has one."""
+    return Topic(name, "rcbench/RawSample", "ros1msg", "ros1", RAW_TELEMETRY_SCHEMA, raw_layout=layout)
 
 
 def _emulator_topics(emulator: str) -> list[Topic]:
@@ -183,7 +193,7 @@ def _emulator_topics(emulator: str) -> list[Topic]:
     device = [
         _ros1(f"{base}/wire_rx", "rcbench/WireEvent", WIRE_EVENT),
         _ros1(f"{base}/wire_tx", "rcbench/WireEvent", WIRE_EVENT),
-        _raw(f"{base}/truth"),
+        _raw(f"{base}/truth", IIWA_TRUTH if emulator == "iiwa" else CRANE_TRUTH),
     ] if emulator != "plant" else []
     return [
         *device,

@@ -16,6 +16,7 @@ from mcap.stream_reader import StreamReader
 from rcbench.harness.recording import schema as rs
 from rcbench.harness.recording.recorder import Recorder, default_metadata
 from rcbench.protocols.backplane import BackplaneConfig, WIRE_EVENT, open_session, payload_digest
+from rcbench.protocols.iiwa import IIWA_TRUTH
 from foxglove_ws import WsClient
 
 CYCLE_FMT = "<qq" + "d" * 14 + "BBB"       # written out here on purpose: not taken from the schema module
@@ -220,6 +221,11 @@ def test_zenoh_telemetry_recorded_with_receive_time(tmp_path):
         pub_ev.put(json.dumps({"t_ns": time.monotonic_ns(), "level": "warning", "emulator": "iiwa",
                                "message": "datagram ignored", "length": 47}))
         session.put(keys.truth("iiwa"), b"\x01\x02\x03")
+        # a raw topic with a layout (the iiwa's truth, batched by the emulator): each sample a raw message
+        # at its own time, and decoded to /iiwa/truth
+        t_truth = time.monotonic_ns()
+        truths = [IIWA_TRUTH.pack(t_truth - (2 - k) * 4_000_000, *([0.1 * k] * 11), 1) for k in range(2)]
+        session.put(keys.truth("iiwa"), b"".join(truths))
         # a batch (SampleBatch: several samples in one put): each sample at its own time on the timeline
         t_batch = time.monotonic_ns()
         batch = [WIRE_EVENT.pack(t_batch - (5 - k) * 10_000_000, 30002, 48, 9000 + k, 0) for k in range(5)]
@@ -229,11 +235,11 @@ def test_zenoh_telemetry_recorded_with_receive_time(tmp_path):
         session.close()
     stats = rec.close()
     assert stats.zenoh_samples >= 23
-    got, logs, raw, batched = [], [], [], []
+    got, logs, raw, batched, decoded = [], [], [], [], []
     with open(tmp_path / "z.mcap", "rb") as f:
         reader = make_reader(f)
-        recording = next(m for m in reader.iter_metadata() if m.name == "recording").metadata
-        offset = int(recording["monotonic_to_utc_offset_ns"])
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        offset = int(metadata["recording"]["monotonic_to_utc_offset_ns"])
         for sch, ch, msg in reader.iter_messages():
             if ch.topic == "/emulator/iiwa/wire_rx" and msg.data in batch:
                 assert msg.log_time - offset == struct.unpack_from("<q", msg.data)[0]   # its own stamp
@@ -246,10 +252,18 @@ def test_zenoh_telemetry_recorded_with_receive_time(tmp_path):
                 logs.append(json.loads(msg.data))
             elif ch.topic == "/emulator/iiwa/truth":
                 raw.append(msg.data)
+                if len(msg.data) > 4 + len(keys.truth("iiwa")) + 4 + 3:
+                    assert msg.log_time - offset == struct.unpack_from("<q", msg.data, 4 + len(keys.truth("iiwa")) + 4)[0]
+            elif ch.topic == "/iiwa/truth":
+                decoded.append(msg.data)
     assert got == sent                                           # stored verbatim
     assert batched == batch                                      # one message per sample
     assert logs[0]["level"] == 3 and logs[0]["name"] == "iiwa" and '"length": 47' in logs[0]["message"]
-    assert raw == [rs.encode_raw(bp.keys.truth("iiwa"), b"\x01\x02\x03")]
+    # the 3-byte blob is kept as it came (counted, not decoded); the batch is one message per sample
+    assert sorted(raw) == sorted([rs.encode_raw(bp.keys.truth("iiwa"), b"\x01\x02\x03")] + [
+        rs.encode_raw(bp.keys.truth("iiwa"), t) for t in truths])
+    assert decoded == truths
+    assert metadata["recorder_stats"]["zenoh_size_mismatches"] == "1"
 
 
 def test_wall_clock_offset_and_drift_report():
