@@ -33,7 +33,8 @@ log = logging.getLogger("rcbench.harness.live.session")
 EMULATORS = ("plant", "iiwa", "crane")
 CONTROL_RT_PRIORITY = 50     # the control loop ...
 EMULATOR_RT_PRIORITY = 40    # ... above the emulated devices' loops ...
-RECORDER_RT_PRIORITY = 30    # ... above the recorder's writer, which is above everything else
+RECORDER_RT_PRIORITY = 30    # ... above the recorder's writer ...
+WITNESS_RT_PRIORITY = 20     # ... above the witness's sampler, which is above everything else (its canaries: 99)
 ATTEMPT_JUDGE_TIMEOUT_S = 60.0
 START_TRIES = 3              # a move to the start pose stopped by the supervisor is tried again, 3 tries in all
 
@@ -150,9 +151,9 @@ class SuiteBench:
         if not args.no_witness:
             from rcbench.harness.live.witness import Witness
 
-            # before the control thread goes SCHED_FIFO: the witness is an ordinary process (its canaries
-            # raise themselves to SCHED_FIFO 99); the control thread (this one) apart from the harness's
-            # other threads (its Zenoh I/O)
+            # started before the control thread goes SCHED_FIFO (its canaries raise themselves to
+            # SCHED_FIFO 99); the control thread (this one) apart from the harness's other threads (its
+            # Zenoh I/O)
             control = threading.get_native_id()
             pids = {"control": f"{os.getpid()}/{control}", "harness-io": f"{os.getpid()}/-{control}",
                     "recorder": self.recorder.writer_pid}
@@ -160,6 +161,12 @@ class SuiteBench:
                 pids.update({name: proc.pid for name, proc in self.emulators.processes.items()})
             self.witness = Witness(self.recorder, pids, canaries=not args.no_canaries)
             self.recorder.event("info", "bench witness: " + self.witness.start())
+            if not args.no_realtime:
+                # as SCHED_OTHER its 100 samples a second waited 18-23 ms/s on the run queue behind every
+                # real-time thread of the bench (~100 us each); it uses 3 % of a core
+                from rcbench.emulators.launcher import make_threads_realtime
+
+                self.realtime["witness"] = make_threads_realtime(self.witness.proc.pid, WITNESS_RT_PRIORITY)
         if not args.no_realtime:
             self.realtime.update(enable_realtime(CONTROL_RT_PRIORITY))
         self.realtime["affinity"] = "off (--no-affinity)"

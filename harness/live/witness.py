@@ -19,13 +19,16 @@ promises.  The witness is a separate process (``python -m rcbench.harness.live.w
 
 Each sample is one JSON message on ``/bench/witness`` with the cumulative counters (``steal_ticks``,
 ``runq_ns``, ``runq_thread_ns``) and the canary late intervals reported since the previous sample (``late``: ``[cpu,
-deadline_ns, wake_ns]``), written straight into the recorder's pipe (``Recorder.shared_pipe_fd``), so
-neither the control process nor its GIL is involved.
+deadline_ns, wake_ns]``), the CPUs the control thread may run on (``control_cpus``), written straight into
+the recorder's pipe (``Recorder.shared_pipe_fd``), so neither the control process nor its GIL is involved.
 
 :func:`witness_criteria` turns the messages of one attempt into the three bench-condition figures the
 suite judges: the worst steal on one CPU, the worst run-queue wait of one thread of a bench process in
 the loop (``runq_thread_ns``; the processes' sums are named beside it), and the worst time all canaries
-were late at once, each within any window of ``witness_window_s`` (100 ms).
+were late at once, each within any window of ``witness_window_s`` (100 ms) -- or, where the control thread
+is pinned to one CPU (``control_cpus`` in each message), the longest single late wake-up of that CPU's
+canary while the host's steal counter of that CPU advanced: the control thread cannot move to another
+CPU, a thread of ours cannot delay a SCHED_FIFO 99 canary, and no thread of ours makes the host steal.
 """
 
 from __future__ import annotations
@@ -161,7 +164,7 @@ def witness_criteria(records: list[dict], a_ns: int, b_ns: int, window_ns: int) 
     out["witness_runqueue_ms"] = (best[0] / 1e6, f"{best[1] or 'no ' + what} at +{(t[best[2]] - a_ns) / 1e9:.2f} s "
                                                  f"(worst {what} of {', '.join(judged)}); summed over threads in "
                                                  f"100 ms: {', '.join(sums)} ({', '.join(OBSERVERS)} not judged)")
-    # canaries: all of them late at once
+    # canaries: all of them late at once, or the control thread's own CPU taken by the host
     canaries = sel[-1].get("canaries", {})
     cpus = [int(c) for c in canaries.get("cpus", [])]
     if not canaries.get("rt"):
@@ -174,9 +177,35 @@ def witness_criteria(records: list[dict], a_ns: int, b_ns: int, window_ns: int) 
         together = _intersect(together, late.get(c, []))
     covered, at = _worst_interval_window(together, window_ns)
     per_cpu = {c: _worst_interval_window(late.get(c, []), window_ns)[0] / 1e6 for c in cpus}
-    out["witness_canary_ms"] = (covered / 1e6, (f"at +{(at - a_ns) / 1e9:.2f} s; " if covered else "")
-                                + "worst per CPU " + ", ".join(f"cpu{c} {v:.2f} ms" for c, v in per_cpu.items()))
+    note = (f"at +{(at - a_ns) / 1e9:.2f} s; " if covered else "") + "worst per CPU " + ", ".join(
+        f"cpu{c} {v:.2f} ms" for c, v in per_cpu.items())
+    control = [int(c) for c in sel[-1].get("control_cpus", [])]
+    if len(control) == 1 and control[0] < steal.shape[1]:
+        stall_ns, stall_at, ticks = _host_stall(late.get(control[0], []), t, steal[:, control[0]], window_ns)
+        if stall_ns:
+            note += (f"; the control thread's cpu{control[0]} taken for {stall_ns / 1e6:.2f} ms at once at "
+                     f"+{(stall_at - a_ns) / 1e9:.2f} s, its steal counter +{ticks} tick(s) meanwhile")
+        if stall_ns > covered:
+            covered = stall_ns
+    out["witness_canary_ms"] = (covered / 1e6, note)
     return out
+
+
+def _host_stall(late: list[tuple[int, int]], t: np.ndarray, steal_ticks: np.ndarray,
+                window_ns: int) -> tuple[int, int, int]:
+    """The longest of one CPU's canary late intervals during which (within ``window_ns`` either side: the
+    counter moves in 10 ms ticks) the host's steal counter of that CPU advanced: (ns, start, ticks); zeros
+    if none."""
+    best = (0, 0, 0)
+    for s, e in late:
+        if e - s <= best[0]:
+            continue
+        lo = max(int(np.searchsorted(t, s - window_ns, "left")) - 1, 0)
+        hi = min(int(np.searchsorted(t, e + window_ns, "right")), len(t) - 1)
+        ticks = int(steal_ticks[hi] - steal_ticks[lo])
+        if ticks > 0:
+            best = (e - s, s, ticks)
+    return best
 
 
 # --- the witness process ------------------------------------------------------------------------
@@ -311,6 +340,14 @@ def _parse_who(who: "int | str") -> tuple[int, int | None, int | None]:
     return (int(pid), None, int(tid[1:])) if tid.startswith("-") else (int(pid), int(tid), None)
 
 
+def _affinity(tid: int | None) -> list[int]:
+    """The CPUs thread ``tid`` may run on (empty if unknown or gone)."""
+    try:
+        return sorted(os.sched_getaffinity(tid)) if tid is not None else []
+    except OSError:
+        return []
+
+
 def _sampler_main(fd: int, pids: dict[str, "int | str"], sample_hz: float, canaries_on: bool) -> int:
     from rcbench.harness.recording.recorder import _HEADER, PIPE_BUF
     from rcbench.harness.recording.schema import TOPIC_ID
@@ -326,6 +363,8 @@ def _sampler_main(fd: int, pids: dict[str, "int | str"], sample_hz: float, canar
     canaries.wait_ready(timeout_s=10.0)
     tid = TOPIC_ID[WITNESS_TOPIC]
     period_ns = int(1e9 / sample_hz)
+    control_tid = queues["control"].only_tid if "control" in queues else None
+    control_cpus = _affinity(control_tid)           # the harness pins the control thread after we start
     pending: list[list[int]] = []
     dropped = 0
     n = 0
@@ -343,12 +382,13 @@ def _sampler_main(fd: int, pids: dict[str, "int | str"], sample_hz: float, canar
             if n % 10 == 0:
                 for q in queues.values():
                     q.refresh()
+                control_cpus = _affinity(control_tid)
             pending += canaries.late()
             t_ns = time.monotonic_ns()
             msg = {"t_ns": t_ns, "tick_ns": tick_ns, "steal_ticks": steal.read(),
                    "runq_ns": {name: q.read() for name, q in queues.items()},
                    "runq_thread_ns": {name: q.per_thread() for name, q in queues.items() if name not in OBSERVERS},
-                   "late": [],
+                   "late": [], "control_cpus": control_cpus,
                    "canaries": {"cpus": canaries.cpus, "rt": canaries.all_rt, "dropped": dropped}}
             n_late = min(len(pending), MAX_LATE_PER_MESSAGE)
             while True:                          # an atomic pipe write: fewer late intervals until it fits

@@ -280,6 +280,34 @@ def test_canaries_late_together_is_the_intersection_across_cpus(as_written):
     assert witness_criteria(recs, 0, 300 * MS, 100 * MS)["witness_canary_ms"][0] is None     # not SCHED_FIFO: n/a
 
 
+def _control_cpu_records(late_cpu: int, steal_cpu: int | None, control_cpus: list[int]) -> list[dict]:
+    """Witness messages over 300 ms: cpu ``late_cpu``'s canary late 6 ms at once at 100 ms, one steal tick
+    on ``steal_cpu`` at 110 ms (None: no steal), the control thread pinned to ``control_cpus``."""
+    recs = []
+    for t in range(0, 300 * MS, 10 * MS):
+        steal = [0, 0]
+        if steal_cpu is not None and t >= 110 * MS:
+            steal[steal_cpu] = 1
+        recs.append({"t_ns": t, "tick_ns": TICK_NS, "steal_ticks": steal, "runq_ns": {},
+                     "control_cpus": control_cpus, "canaries": {"cpus": [0, 1], "rt": True},
+                     "late": [{"cpu": late_cpu, "deadline_ns": 100 * MS, "wake_ns": 106 * MS}] if t == 110 * MS else []})
+    return recs
+
+
+def test_the_control_threads_own_cpu_taken_by_the_host_is_a_bench_condition():
+    # the control thread pinned to cpu1; its canary 6 ms late at once while cpu1's steal counter moved:
+    # the host took the CPU the control thread cannot leave (a 2026-12-22 suite FAILed on the 4.3 ms
+    # late deadline this gave, the other CPU's canary on time, 1 steal tick in the worst 100 ms)
+    value, note = witness_criteria(_control_cpu_records(1, 1, [1]), 0, 300 * MS, 100 * MS)["witness_canary_ms"]
+    assert value == pytest.approx(6.0) and "control thread's cpu1 taken for 6.00 ms" in note
+    # no steal on that CPU: not the host's (nothing corroborates it), the CPUs were not late together
+    assert witness_criteria(_control_cpu_records(1, None, [1]), 0, 300 * MS, 100 * MS)["witness_canary_ms"][0] == 0
+    assert witness_criteria(_control_cpu_records(1, 0, [1]), 0, 300 * MS, 100 * MS)["witness_canary_ms"][0] == 0
+    # the other CPU taken, or the control thread not pinned: it could run elsewhere
+    assert witness_criteria(_control_cpu_records(0, 0, [1]), 0, 300 * MS, 100 * MS)["witness_canary_ms"][0] == 0
+    assert witness_criteria(_control_cpu_records(1, 1, [0, 1]), 0, 300 * MS, 100 * MS)["witness_canary_ms"][0] == 0
+
+
 def test_every_criterion_has_a_kind_and_the_short_suite_judges_the_shipped_limits():
     shipped = load_suite()
     assert {kind for _, _, kind in CRITERIA.values()} == set(CriterionKind)
