@@ -533,8 +533,8 @@ class IiwaEmulator(Emulator):
         self._setpoint_pub = s.declare_publisher(self.keys.arm_setpoint, express=True)
         self._config_pub = s.declare_publisher(self.keys.device_config(self.name))
         self._reads = SampleScheduler(s.declare_publisher(self.keys.sample_schedule(self.name), express=True))
-        # telemetry for the recording: wire events in batches (one put per batch), the truth with each
-        # state (a raw topic in the recording: one sample per message)
+        # telemetry for the recording, in batches (one put per batch): wire events, and the truth with each
+        # state (the recorder stores each sample as a message of its own)
         self._truth_pub = self.batch(s.declare_publisher(self.keys.truth(self.name)))
         self._rx_pub = self.batch(s.declare_publisher(self.keys.wire_rx(self.name)))
         self._tx_pub = self.batch(s.declare_publisher(self.keys.wire_tx(self.name)))

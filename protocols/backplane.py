@@ -80,9 +80,9 @@ class BackplaneConfig:
             "connect": {"endpoints": connect},
             "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
         }
-        if role in EMULATOR_NAMES:
+        if role in EMULATOR_NAMES and not self.router:
             # Between the world and the devices (the hot links: set-points, measurements, read
-            # schedules, all < 100 bytes), a put is written to the socket by the thread that makes it
+            # schedules, < 100 bytes; a device's configuration JSON, < 1 kB), a put is written to the socket by the thread that makes it
             # instead of waking a Zenoh tx thread: one wake fewer per sample on the bench's two CPUs.
             # Only there: Zenoh's low-latency transport is used when both ends ask for it, and it does
             # not fragment -- measured here, it lost 2 of 50 puts of 60 kB and a 400 kB one cut the
@@ -104,7 +104,9 @@ CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_f
 #: Zenoh's runtimes (RON, read from the environment once per process, at its first session): all of
 #: them on one worker thread.  By default a process runs five pools (rx with two workers); a received
 #: sample then woke two threads and every timer a third, and each wake on the bench's two CPUs costs
-#: ~20-50 us on the run queue.  A user's own ``ZENOH_RUNTIME`` is left as it is.
+#: ~20-50 us on the run queue.  The price: a handler that blocks holds up all of the process's Zenoh
+#: I/O -- every subscriber here is a channel or a callback that only queues.  A user's own
+#: ``ZENOH_RUNTIME`` is left as it is.
 ZENOH_RUNTIME = "(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app), " \
                 "acc: (handover: app), net: (handover: app))"
 
@@ -273,13 +275,20 @@ class SampleLayout:
                     raise ValueError(f"{self.name}: field {name} is not finite ({values[i]!r})")
         return values
 
-    def unpack_many(self, data: bytes | bytearray | memoryview) -> list[tuple]:
-        """The samples of a batch (``k`` packed samples back to back, see :class:`SampleBatch`); a single
-        sample is a batch of one.  ``ValueError`` if the length is not a multiple of the size."""
+    def split(self, data: bytes) -> list[bytes] | None:
+        """The samples of a batch (``k`` packed samples back to back, see :class:`SampleBatch`), each as its
+        bytes; a single sample is a batch of one.  None if the length is not a whole number of samples."""
         size = self._struct.size
         if not data or len(data) % size:
-            raise ValueError(f"{self.name}: a batch is a multiple of {size} bytes, got {len(data)}")
-        return [self.unpack(data[i:i + size]) for i in range(0, len(data), size)]
+            return None
+        return [data[i:i + size] for i in range(0, len(data), size)]
+
+    def unpack_many(self, data: bytes | bytearray | memoryview) -> list[tuple]:
+        """The samples of a batch, unpacked; ``ValueError`` if the length is not a whole number of samples."""
+        samples = self.split(bytes(data))
+        if samples is None:
+            raise ValueError(f"{self.name}: a batch is a multiple of {self._struct.size} bytes, got {len(data)}")
+        return [self.unpack(s) for s in samples]
 
     def ros1msg_schema(self) -> str:
         """The ROS 1 message definition of this layout: a ROS 1 message of fixed-size fields serialises

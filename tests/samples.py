@@ -6,11 +6,8 @@ from __future__ import annotations
 
 from rcbench.harness.recording import schema as rs
 def split_samples(bench: str, key: str, payload: bytes) -> list[bytes]:
-    topic = rs.TOPIC_BY_NAME[rs.topic_for_key(bench, key)]
-    size = topic.sample_layout.size if topic.sample_layout is not None else 0
-    if size and payload and len(payload) % size == 0:
-        return [payload[i:i + size] for i in range(0, len(payload), size)]
-    return [payload]
+    layout = rs.TOPIC_BY_NAME[rs.topic_for_key(bench, key)].sample_layout
+    return (layout.split(payload) if layout is not None else None) or [payload]
 
 
 def world_command(bench: str, base_port: int) -> list[str]:

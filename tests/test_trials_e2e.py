@@ -69,7 +69,8 @@ def test_short_suite_passes_records_everything_and_analyze_agrees(tmp_path):
     assert len(t) >= 100 * (t[-1] - t[0]) / 1e9 * 0.9 and max(b - a for a, b in zip(t, t[1:])) < 100_000_000
     assert {"control", "harness-io", "recorder", "iiwa", "crane"} <= set(witness[-1]["runq_ns"])
     if len(os.sched_getaffinity(0)) >= 2:               # the control thread pinned to its CPU, as recorded
-        assert witness[-1]["control_cpus"] == [max(os.sched_getaffinity(0))]
+        pinned = sum(w.get("control_cpus") == [max(os.sched_getaffinity(0))] for w in witness)
+        assert pinned > len(witness) / 2, (pinned, len(witness))   # (not before the harness places it, nor after)
 
     decided = deciding_attempt(result, "short")         # INVALID attempts only by the witness's evidence
     assert decided["status"] == "PASS", [c for c in decided["criteria"] if c["passed"] is False]

@@ -1,9 +1,12 @@
 """A SCHED_FIFO 99 canary pinned to one CPU, for the bench witness (``harness/live/witness.py``).
 
 ``python -m rcbench.harness.live.canary CPU FD``: pinned to ``CPU`` at SCHED_FIFO 99 if permitted, it sleeps
-1 ms at a time on an absolute grid and writes ``RECORD`` (deadline_ns, wake_ns) to ``FD`` for every
+1 ms at a time on an absolute grid and writes ``RECORD`` (deadline_ns, wake_ns, runq_ns) to ``FD`` for every
 wake-up later than ``LATE_REPORT_NS``.  Nothing in user space can delay a top-priority thread on its own
-CPU, so its lateness is the platform's.  Its first record is (-1, 1 if SCHED_FIFO was obtained else 0).
+CPU, so its lateness is the platform's.  ``runq_ns`` is how much of the lateness the canary spent on its
+run queue (``/proc/thread-self/schedstat``, field 2): woken on time and kept off the CPU by the kernel (a
+deadline-class server, a stop-class thread); the rest is its timer interrupt itself coming late (the vCPU
+not running, or interrupts off).  Its first record is (-1, 1 if SCHED_FIFO was obtained else 0, 0).
 Standard library only: it starts fast and stays small.
 """
 
@@ -20,7 +23,7 @@ import time
 CANARY_PERIOD_NS = 1_000_000         # sleeps 1 ms at a time
 CANARY_PRIORITY = 99                 # SCHED_FIFO top priority
 LATE_REPORT_NS = 200_000             # later wake-ups are reported (an idle vCPU's p99 is ≈ 155 µs here)
-RECORD = struct.Struct("<qq")        # deadline_ns, wake_ns
+RECORD = struct.Struct("<qqq")       # deadline_ns, wake_ns, runq_ns (of that wake-up)
 
 
 def main(cpu: int, fd: int) -> int:
@@ -35,19 +38,23 @@ def main(cpu: int, fd: int) -> int:
     libc.mlockall(3)                       # MCL_CURRENT | MCL_FUTURE: no page fault makes it late
     gc.disable()
     os.set_blocking(fd, False)
-    os.write(fd, RECORD.pack(-1, rt))
+    os.write(fd, RECORD.pack(-1, rt, 0))
+    schedstat = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
     parent = os.getppid()
     period, now_ns, sleep, write, pack = CANARY_PERIOD_NS, time.monotonic_ns, time.sleep, os.write, RECORD.pack
+    pread = os.pread
     nxt = now_ns() + period
     n = 0
     while True:
+        runq_before = int(pread(schedstat, 64, 0).split()[1])
         rem = nxt - now_ns()
         if rem > 0:
             sleep(rem / 1e9)
         now = now_ns()
         if now - nxt >= LATE_REPORT_NS:
+            runq = int(pread(schedstat, 64, 0).split()[1]) - runq_before
             try:
-                write(fd, pack(nxt, now))
+                write(fd, pack(nxt, now, runq))
             except BlockingIOError:
                 pass
         nxt += period

@@ -161,9 +161,10 @@ class SuiteBench:
                 pids.update({name: proc.pid for name, proc in self.emulators.processes.items()})
             self.witness = Witness(self.recorder, pids, canaries=not args.no_canaries)
             self.recorder.event("info", "bench witness: " + self.witness.start())
-            if not args.no_realtime:
+            if not args.no_realtime and args.emulator_realtime:
                 # as SCHED_OTHER its 100 samples a second waited 18-23 ms/s on the run queue behind every
-                # real-time thread of the bench (~100 us each); it uses 3 % of a core
+                # real-time thread of the bench (~100 us each); it uses 3 % of a core.  Below the devices:
+                # with --no-emulator-realtime it stays ordinary, as they do
                 from rcbench.emulators.launcher import make_threads_realtime
 
                 self.realtime["witness"] = make_threads_realtime(self.witness.proc.pid, WITNESS_RT_PRIORITY)

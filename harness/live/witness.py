@@ -26,9 +26,11 @@ the recorder's pipe (``Recorder.shared_pipe_fd``), so neither the control proces
 suite judges: the worst steal on one CPU, the worst run-queue wait of one thread of a bench process in
 the loop (``runq_thread_ns``; the processes' sums are named beside it), and the worst time all canaries
 were late at once, each within any window of ``witness_window_s`` (100 ms) -- or, where the control thread
-is pinned to one CPU (``control_cpus`` in each message), the longest single late wake-up of that CPU's
-canary while the host's steal counter of that CPU advanced: the control thread cannot move to another
-CPU, a thread of ours cannot delay a SCHED_FIFO 99 canary, and no thread of ours makes the host steal.
+is pinned to one CPU (``control_cpus`` in each message), the longest time that CPU did not take its canary's
+timer interrupt (a late wake-up less the canary's own run-queue wait, ``runq_ns``): the vCPU not running
+or interrupts off, which stalls the control thread too (it cannot move to another CPU) and which no
+thread of ours causes from user space; a controller that hogs its CPU keeps the canary on its run
+queue, which is subtracted.
 """
 
 from __future__ import annotations
@@ -52,7 +54,7 @@ SAMPLE_HZ = 100                      # >= 100 Hz (issue 8)
 #: loses messages, which the recording's own drop counters report.
 #: Likewise the harness's threads other than the control thread (its Zenoh I/O: liveliness, telemetry).
 OBSERVERS = ("recorder", "harness-io")
-_LATE = np.dtype([("deadline_ns", "<i8"), ("wake_ns", "<i8")])    # canary.RECORD
+_LATE = np.dtype([("deadline_ns", "<i8"), ("wake_ns", "<i8"), ("runq_ns", "<i8")])    # canary.RECORD
 
 
 # --- the figures of one attempt -----------------------------------------------------------------
@@ -164,7 +166,7 @@ def witness_criteria(records: list[dict], a_ns: int, b_ns: int, window_ns: int) 
     out["witness_runqueue_ms"] = (best[0] / 1e6, f"{best[1] or 'no ' + what} at +{(t[best[2]] - a_ns) / 1e9:.2f} s "
                                                  f"(worst {what} of {', '.join(judged)}); summed over threads in "
                                                  f"100 ms: {', '.join(sums)} ({', '.join(OBSERVERS)} not judged)")
-    # canaries: all of them late at once, or the control thread's own CPU taken by the host
+    # canaries: all of them late at once, or the control thread's own CPU not taking interrupts
     canaries = sel[-1].get("canaries", {})
     cpus = [int(c) for c in canaries.get("cpus", [])]
     if not canaries.get("rt"):
@@ -180,31 +182,34 @@ def witness_criteria(records: list[dict], a_ns: int, b_ns: int, window_ns: int) 
     note = (f"at +{(at - a_ns) / 1e9:.2f} s; " if covered else "") + "worst per CPU " + ", ".join(
         f"cpu{c} {v:.2f} ms" for c, v in per_cpu.items())
     control = [int(c) for c in sel[-1].get("control_cpus", [])]
-    if len(control) == 1 and control[0] < steal.shape[1]:
-        stall_ns, stall_at, ticks = _host_stall(late.get(control[0], []), t, steal[:, control[0]], window_ns)
+    if len(control) == 1:
+        stall_ns, stall_at, late_ns = _timer_stall(records[i0:min(i1 + SAMPLE_HZ, len(records))], control[0], a_ns, b_ns)
         if stall_ns:
-            note += (f"; the control thread's cpu{control[0]} taken for {stall_ns / 1e6:.2f} ms at once at "
-                     f"+{(stall_at - a_ns) / 1e9:.2f} s, its steal counter +{ticks} tick(s) meanwhile")
+            note += (f"; the control thread's cpu{control[0]}: its canary's timer {stall_ns / 1e6:.2f} ms late at "
+                     f"+{(stall_at - a_ns) / 1e9:.2f} s (woken {late_ns / 1e6:.2f} ms late, the rest on its run queue)")
         if stall_ns > covered:
             covered = stall_ns
     out["witness_canary_ms"] = (covered / 1e6, note)
     return out
 
 
-def _host_stall(late: list[tuple[int, int]], t: np.ndarray, steal_ticks: np.ndarray,
-                window_ns: int) -> tuple[int, int, int]:
-    """The longest of one CPU's canary late intervals during which (within ``window_ns`` either side: the
-    counter moves in 10 ms ticks) the host's steal counter of that CPU advanced: (ns, start, ticks); zeros
-    if none."""
+def _timer_stall(records: list[dict], cpu: int, a_ns: int, b_ns: int) -> tuple[int, int, int]:
+    """The longest time one CPU did not take its canary's timer interrupt, within [a_ns, b_ns]: of each late
+    wake-up, the lateness minus what the canary spent on its run queue (woken on time, kept off the CPU by
+    the kernel).  What is left is the vCPU not running or interrupts off -- nothing a thread of ours does
+    in user space, the control thread included, however it misbehaves.  (ns, deadline, lateness); zeros
+    if none, and for recordings whose canaries did not report their run-queue wait (before 2026-12-22)."""
     best = (0, 0, 0)
-    for s, e in late:
-        if e - s <= best[0]:
-            continue
-        lo = max(int(np.searchsorted(t, s - window_ns, "left")) - 1, 0)
-        hi = min(int(np.searchsorted(t, e + window_ns, "right")), len(t) - 1)
-        ticks = int(steal_ticks[hi] - steal_ticks[lo])
-        if ticks > 0:
-            best = (e - s, s, ticks)
+    for r in records:
+        for item in r.get("late", []):
+            if not isinstance(item, dict) or item.get("cpu") != cpu or "runq_ns" not in item:
+                continue
+            s, e = int(item["deadline_ns"]), int(item["wake_ns"])
+            if s < a_ns or s > b_ns:
+                continue
+            stall = (e - s) - max(int(item["runq_ns"]), 0)
+            if stall > best[0]:
+                best = (stall, s, e - s)
     return best
 
 
@@ -238,7 +243,7 @@ class _RunQueue:
         self.only_tid, self.except_tid = only_tid, except_tid
         self.fds: dict[int, int] = {}
         self.last: dict[int, int] = {}
-        self.labels: dict[int, str] = {}         # tid -> "tid name" (the thread's comm, e.g. "4711 tx-0")
+        self.labels: dict[int, str] = {}         # tid -> "tid name" (the thread's comm, e.g. "4711 app-0")
         self.ended_ns = 0
         self.refresh()
 
@@ -304,7 +309,7 @@ class _Canaries:
         return bool(self.cpus) and all(self.rt.get(c, False) for c in self.cpus)
 
     def late(self) -> list[list[int]]:
-        """The late intervals reported since the last call: [cpu, deadline_ns, wake_ns]."""
+        """The late intervals reported since the last call: [cpu, deadline_ns, wake_ns, runq_ns]."""
         out: list[list[int]] = []
         for cpu, fd in self.fds.items():
             try:
@@ -313,11 +318,11 @@ class _Canaries:
                 continue
             whole = len(data) // _LATE.itemsize * _LATE.itemsize
             self._buf[cpu] = data[whole:]
-            for deadline, wake in np.frombuffer(data[:whole], _LATE).tolist():
+            for deadline, wake, runq in np.frombuffer(data[:whole], _LATE).tolist():
                 if deadline == -1:
                     self.rt[cpu] = bool(wake)
                 else:
-                    out.append([cpu, deadline, wake])
+                    out.append([cpu, deadline, wake, runq])
         return out
 
     def stop(self) -> None:
@@ -392,7 +397,8 @@ def _sampler_main(fd: int, pids: dict[str, "int | str"], sample_hz: float, canar
                    "canaries": {"cpus": canaries.cpus, "rt": canaries.all_rt, "dropped": dropped}}
             n_late = min(len(pending), MAX_LATE_PER_MESSAGE)
             while True:                          # an atomic pipe write: fewer late intervals until it fits
-                msg["late"] = [{"cpu": c, "deadline_ns": s, "wake_ns": e} for c, s, e in pending[:n_late]]
+                msg["late"] = [{"cpu": c, "deadline_ns": s, "wake_ns": e, "runq_ns": q}
+                               for c, s, e, q in pending[:n_late]]
                 payload = json.dumps(msg, separators=(",", ":")).encode()
                 frame = _HEADER.pack(len(payload) + 10, tid, t_ns) + payload
                 if len(frame) <= PIPE_BUF or n_late == 0:

@@ -559,10 +559,11 @@ class _Writer:
                 self.derive(self.decoder.cycle(t_ns, t_ns + self.clock.offset_ns, payload))
 
     def zenoh_sample(self, t_ns: int, key: str, payload: bytes) -> None:
-        """One Zenoh sample, received at ``t_ns``: a batch of a fixed layout (``backplane.SampleBatch``)
-        becomes one message per sample, each at its own time (its ``t_ns`` field, the source's
-        CLOCK_MONOTONIC), not the batch's arrival -- on Foxglove's timeline the samples of a 50 ms batch
-        do not pile up at its end; a single sample keeps its arrival time."""
+        """One Zenoh sample, received at ``t_ns``.  A payload of a fixed layout is a batch
+        (``backplane.SampleBatch``; a single sample is a batch of one): one message per sample, each at its
+        own time (its ``t_ns`` field, the source's CLOCK_MONOTONIC) -- on Foxglove's timeline the samples of
+        a 50 ms batch do not pile up at its end, and a sample logs at the same time whichever batch it
+        came in; JSON and layouts without a stamp keep the arrival time."""
         self.zenoh_samples += 1
         topic_name = rs.topic_for_key(self.bench, key)
         topic = rs.TOPIC_BY_NAME[topic_name]
@@ -577,18 +578,14 @@ class _Writer:
         if layout is None:
             self._zenoh_one(topic, key, t_ns, payload)
             return
-        size = layout.size
-        if not payload or len(payload) % size:      # counted, kept as it came, never decoded
+        samples = layout.split(payload)
+        if samples is None:                          # counted, kept as it came, never decoded
             self.zenoh_mismatched += 1
             raw_topic = topic.name if topic.layout is None else "/zenoh/other"
             self.write(raw_topic, t_ns, rs.encode_raw(key, payload))
             return
-        if len(payload) == size:
-            self._zenoh_one(topic, key, t_ns, payload)
-            return
         stamped = layout.fields[0] == ("t_ns", "q")
-        for i in range(0, len(payload), size):
-            sample = payload[i:i + size]
+        for sample in samples:
             own_ns = struct.unpack_from("<q", sample)[0] if stamped else t_ns
             self._zenoh_one(topic, key, own_ns if abs(own_ns - t_ns) < BATCH_STAMP_WINDOW_NS else t_ns, sample)
 

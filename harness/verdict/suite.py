@@ -65,7 +65,8 @@ CRITERIA: dict[str, tuple[str, str, CriterionKind]] = {
     "witness_runqueue_ms": ("ms", "most run-queue wait of one bench process (all its threads) within any "
                                   "witness window", _B),
     "witness_canary_ms": ("ms", "most time every CPU's top-priority canary was late at once, within any "
-                                "witness window", _B),
+                                "witness window, or the control thread's pinned CPU did not take its canary's "
+                                "timer interrupt (a late wake-up less the canary's run-queue wait)", _B),
 }
 
 

@@ -201,7 +201,7 @@ def test_full_pipe_drops_and_counts_without_blocking(tmp_path):
 
 
 @pytest.mark.slow
-def test_zenoh_telemetry_recorded_with_receive_time(tmp_path):
+def test_zenoh_telemetry_recorded_one_message_per_sample_at_its_own_stamp(tmp_path):
     bp = BackplaneConfig(bench="rec-test-zenoh", base_port=17300)
     rec = Recorder(tmp_path / "z.mcap", bp, {}, {})
     rec.start()
@@ -246,7 +246,7 @@ def test_zenoh_telemetry_recorded_with_receive_time(tmp_path):
                 batched.append(msg.data)
             elif ch.topic == "/emulator/iiwa/wire_rx":
                 got.append(msg.data)
-                assert msg.log_time - offset >= struct.unpack_from("<q", msg.data)[0]   # own receive time
+                assert msg.log_time - offset == struct.unpack_from("<q", msg.data)[0]   # its own stamp too
             elif ch.topic == "/emulator/iiwa/events":
                 assert sch.name == "foxglove.Log"
                 logs.append(json.loads(msg.data))

@@ -10,6 +10,8 @@ test's.  The analysis then judges the file exactly as ``rcbench trials`` and ``r
 from __future__ import annotations
 
 import json
+import os
+import select
 import signal
 import time
 from pathlib import Path
@@ -280,32 +282,54 @@ def test_canaries_late_together_is_the_intersection_across_cpus(as_written):
     assert witness_criteria(recs, 0, 300 * MS, 100 * MS)["witness_canary_ms"][0] is None     # not SCHED_FIFO: n/a
 
 
-def _control_cpu_records(late_cpu: int, steal_cpu: int | None, control_cpus: list[int]) -> list[dict]:
-    """Witness messages over 300 ms: cpu ``late_cpu``'s canary late 6 ms at once at 100 ms, one steal tick
-    on ``steal_cpu`` at 110 ms (None: no steal), the control thread pinned to ``control_cpus``."""
-    recs = []
-    for t in range(0, 300 * MS, 10 * MS):
-        steal = [0, 0]
-        if steal_cpu is not None and t >= 110 * MS:
-            steal[steal_cpu] = 1
-        recs.append({"t_ns": t, "tick_ns": TICK_NS, "steal_ticks": steal, "runq_ns": {},
-                     "control_cpus": control_cpus, "canaries": {"cpus": [0, 1], "rt": True},
-                     "late": [{"cpu": late_cpu, "deadline_ns": 100 * MS, "wake_ns": 106 * MS}] if t == 110 * MS else []})
-    return recs
+def _control_cpu_records(late_cpu: int, runq_ms: float | None, control_cpus: list[int]) -> list[dict]:
+    """Witness messages over 300 ms: cpu ``late_cpu``'s canary woken 6 ms late at 100 ms, ``runq_ms`` of it
+    on its run queue (None: a canary that did not report it), the control thread pinned to ``control_cpus``."""
+    late = {"cpu": late_cpu, "deadline_ns": 100 * MS, "wake_ns": 106 * MS}
+    if runq_ms is not None:
+        late["runq_ns"] = int(runq_ms * MS)
+    return [{"t_ns": t, "tick_ns": TICK_NS, "steal_ticks": [0, 0], "runq_ns": {}, "control_cpus": control_cpus,
+             "canaries": {"cpus": [0, 1], "rt": True}, "late": [late] if t == 110 * MS else []}
+            for t in range(0, 300 * MS, 10 * MS)]
 
 
-def test_the_control_threads_own_cpu_taken_by_the_host_is_a_bench_condition():
-    # the control thread pinned to cpu1; its canary 6 ms late at once while cpu1's steal counter moved:
-    # the host took the CPU the control thread cannot leave (a 2026-12-22 suite FAILed on the 4.3 ms
-    # late deadline this gave, the other CPU's canary on time, 1 steal tick in the worst 100 ms)
-    value, note = witness_criteria(_control_cpu_records(1, 1, [1]), 0, 300 * MS, 100 * MS)["witness_canary_ms"]
-    assert value == pytest.approx(6.0) and "control thread's cpu1 taken for 6.00 ms" in note
-    # no steal on that CPU: not the host's (nothing corroborates it), the CPUs were not late together
+def test_the_control_threads_own_cpu_not_taking_interrupts_is_a_bench_condition():
+    # the control thread pinned to cpu1, its canary woken 6 ms late with 0.2 ms of it on its run queue: its
+    # timer interrupt came 5.8 ms late (the vCPU not running) -- on 2026-12-22 two suites FAILed on one
+    # deadline 4.3 and 7.0 ms late this way, the other CPU's canary on time (steal +2 ticks, then none)
+    value, note = witness_criteria(_control_cpu_records(1, 0.2, [1]), 0, 300 * MS, 100 * MS)["witness_canary_ms"]
+    assert value == pytest.approx(5.8) and "cpu1: its canary's timer 5.80 ms late" in note
+    # woken on time and kept on its run queue (a controller hogging its CPU, a kernel server): not excused
+    assert witness_criteria(_control_cpu_records(1, 5.9, [1]), 0, 300 * MS, 100 * MS)["witness_canary_ms"][0] == pytest.approx(0.1)
+    # a canary that did not say (an older recording), the other CPU, the control thread not pinned
     assert witness_criteria(_control_cpu_records(1, None, [1]), 0, 300 * MS, 100 * MS)["witness_canary_ms"][0] == 0
-    assert witness_criteria(_control_cpu_records(1, 0, [1]), 0, 300 * MS, 100 * MS)["witness_canary_ms"][0] == 0
-    # the other CPU taken, or the control thread not pinned: it could run elsewhere
-    assert witness_criteria(_control_cpu_records(0, 0, [1]), 0, 300 * MS, 100 * MS)["witness_canary_ms"][0] == 0
-    assert witness_criteria(_control_cpu_records(1, 1, [0, 1]), 0, 300 * MS, 100 * MS)["witness_canary_ms"][0] == 0
+    assert witness_criteria(_control_cpu_records(0, 0.2, [1]), 0, 300 * MS, 100 * MS)["witness_canary_ms"][0] == 0
+    assert witness_criteria(_control_cpu_records(1, 0.2, [0, 1]), 0, 300 * MS, 100 * MS)["witness_canary_ms"][0] == 0
+
+
+def test_the_canary_reports_its_own_run_queue_wait_with_each_late_wake():
+    import subprocess
+    import sys
+
+    from rcbench.harness.live.canary import RECORD
+
+    r, w = os.pipe()
+    proc = subprocess.Popen([sys.executable, "-m", "rcbench.harness.live.canary", str(max(os.sched_getaffinity(0))),
+                             str(w)], pass_fds=(w,))
+    os.close(w)
+    try:
+        first = os.read(r, RECORD.size)
+        assert RECORD.unpack(first)[0] == -1              # (-1, SCHED_FIFO obtained, 0)
+        proc.send_signal(signal.SIGSTOP)                  # a 30 ms stop: one late wake-up, on no run queue
+        time.sleep(0.03)
+        proc.send_signal(signal.SIGCONT)
+        assert select.select([r], [], [], 5.0)[0], "no late wake-up reported"
+        deadline, wake, runq = RECORD.unpack(os.read(r, RECORD.size))
+        assert wake - deadline >= 25 * MS and 0 <= runq < wake - deadline
+    finally:
+        proc.kill()
+        proc.wait()
+        os.close(r)
 
 
 def test_every_criterion_has_a_kind_and_the_short_suite_judges_the_shipped_limits():
