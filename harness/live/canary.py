@@ -39,20 +39,26 @@ def main(cpu: int, fd: int) -> int:
     gc.disable()
     os.set_blocking(fd, False)
     os.write(fd, RECORD.pack(-1, rt, 0))
-    schedstat = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+    try:
+        schedstat = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+    except OSError:                        # no schedstats in this kernel: run-queue wait unknown (-1)
+        schedstat = None
     parent = os.getppid()
     period, now_ns, sleep, write, pack = CANARY_PERIOD_NS, time.monotonic_ns, time.sleep, os.write, RECORD.pack
-    pread = os.pread
+
+    def runq_ns() -> int:
+        return int(os.pread(schedstat, 64, 0).split()[1]) if schedstat is not None else 0
+
     nxt = now_ns() + period
     n = 0
     while True:
-        runq_before = int(pread(schedstat, 64, 0).split()[1])
+        runq_before = runq_ns()
         rem = nxt - now_ns()
         if rem > 0:
             sleep(rem / 1e9)
         now = now_ns()
         if now - nxt >= LATE_REPORT_NS:
-            runq = int(pread(schedstat, 64, 0).split()[1]) - runq_before
+            runq = runq_ns() - runq_before if schedstat is not None else -1
             try:
                 write(fd, pack(nxt, now, runq))
             except BlockingIOError:

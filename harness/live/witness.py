@@ -198,16 +198,17 @@ def _timer_stall(records: list[dict], cpu: int, a_ns: int, b_ns: int) -> tuple[i
     wake-up, the lateness minus what the canary spent on its run queue (woken on time, kept off the CPU by
     the kernel).  What is left is the vCPU not running or interrupts off -- nothing a thread of ours does
     in user space, the control thread included, however it misbehaves.  (ns, deadline, lateness); zeros
-    if none, and for recordings whose canaries did not report their run-queue wait (before 2026-12-22)."""
+    if none, and for canaries that did not report their run-queue wait (-1: no schedstats; recordings
+    before 2026-12-22)."""
     best = (0, 0, 0)
     for r in records:
         for item in r.get("late", []):
-            if not isinstance(item, dict) or item.get("cpu") != cpu or "runq_ns" not in item:
+            if not isinstance(item, dict) or item.get("cpu") != cpu or int(item.get("runq_ns", -1)) < 0:
                 continue
             s, e = int(item["deadline_ns"]), int(item["wake_ns"])
             if s < a_ns or s > b_ns:
                 continue
-            stall = (e - s) - max(int(item["runq_ns"]), 0)
+            stall = (e - s) - int(item["runq_ns"])
             if stall > best[0]:
                 best = (stall, s, e - s)
     return best
