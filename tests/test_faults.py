@@ -512,7 +512,12 @@ def test_udp_loss_stops_exactly_when_the_state_gap_exceeds_the_timeout(tmp_path,
         for s in stops:
             age_ns = s["state_age_s"] * 1e9
             assert age_ns > STATE_TIMEOUT_NS
-            if int(s["cycle"]) not in late:          # stopped within one control period of the timeout
+            # the first cycle of a phase (the loop did not run in the two periods before: e.g. the move that
+            # follows a stop, 158 ms later in one run) may find the state already past the timeout: it
+            # must stop there, and did (above); only a running loop is held to one period
+            k = int(np.searchsorted(cyc_t, s["t_ns"], side="left"))
+            running = k > 0 and s["t_ns"] - cyc_t[k - 1] <= 2 * PERIOD_NS
+            if int(s["cycle"]) not in late and running:   # stopped within one control period of the timeout
                 if age_ns > STATE_TIMEOUT_NS + PERIOD_NS + REACTION_GRACE_NS:
                     run.skip_if_witnessed(int(s["t_ns"]), f"a stop {age_ns / 1e6:.0f} ms after the last state")
                 assert age_ns <= STATE_TIMEOUT_NS + PERIOD_NS + REACTION_GRACE_NS, age_ns / 1e6
