@@ -11,15 +11,16 @@ Time is the wall clock (CLOCK_MONOTONIC).  The loop wakes when a device is about
 (below), at least every ``wake_period_s`` (20 ms), and integrates the steps up to now; after a pause of
 this process (SIGSTOP, the host stealing the CPU: a wake :data:`PAUSE_DETECT_NS` past the deadline it
 slept for, or a SIGCONT) it integrates the elapsed time in the same fixed steps with the last inputs
-held — as the real world goes on while a link is silent — never one big step and never frozen.  Before it integrates its own pause it drains the
-set-points the devices sent meanwhile (they come in through the Zenoh threads just after it resumes), so
-each one acts at its own time (:data:`PAUSE_DETECT_NS`).  Only a pause beyond ``max_catchup_s`` (a
-debugger) loses the older time.  A set-point carries the time its device received it and is applied after the
-device's dead time (the arm servo's 5 ms, the drive's), so the Zenoh hop and this loop's wake period
-do not change the physics, however long the loop slept (every set-point read at a wake was received
-after the previous one, so its apply time lies ahead of the world's time); a set-point that arrives
-later than that (its device was paused) is applied at the next step: to the world, a paused device is a link delay.
-A device that sent no set-point holds its last.
+held — as the real world goes on while a link is silent — never one big step and never frozen.  Before
+it integrates its own pause it drains the set-points the devices sent meanwhile (they come in through
+Zenoh's receive thread just after it resumes), so each one acts at its own time
+(:data:`PAUSE_DETECT_NS`).  Only a pause beyond ``max_catchup_s`` (a debugger) loses the older time.  A
+set-point carries the time its device received it and is applied after the device's dead time (the arm
+servo's 5 ms, the drive's), so the Zenoh hop and this loop's wake period do not change the physics,
+however long the loop slept (every set-point read at a wake was received after the previous one, so its
+apply time lies ahead of the world's time); a set-point that arrives later than that (its device was
+paused) is applied at the next step: to the world, a paused device is a link delay.  A device that sent
+no set-point holds its last.
 
 Outputs: the measurements to the devices (one :data:`WORLD_MEASUREMENT` for both), each sent
 ``measurement_lead_s`` (2 ms) before a device reads it: a device tells the world when it samples

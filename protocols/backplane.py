@@ -82,8 +82,9 @@ class BackplaneConfig:
         }
         if role in EMULATOR_NAMES and not self.router:
             # Between the world and the devices (the hot links: set-points, measurements, read
-            # schedules, < 100 bytes; a device's configuration JSON, < 1 kB), a put is written to the socket by the thread that makes it
-            # instead of waking a Zenoh tx thread: one wake fewer per sample on the bench's two CPUs.
+            # schedules, < 100 bytes; a device's configuration JSON, < 1 kB), a put is written to the
+            # socket by the thread that makes it instead of waking a Zenoh tx thread: one wake fewer per
+            # sample on the bench's two CPUs.
             # Only there: Zenoh's low-latency transport is used when both ends ask for it, and it does
             # not fragment -- measured here, it lost 2 of 50 puts of 60 kB and a 400 kB one cut the
             # link -- so every other process (the recorder's batches, a tool's arbitrary input) keeps the

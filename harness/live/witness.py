@@ -173,7 +173,8 @@ def witness_criteria(records: list[dict], a_ns: int, b_ns: int, window_ns: int) 
         out["witness_canary_ms"] = (None, "n/a: the canaries could not run at SCHED_FIFO (not permitted), so "
                                           "their lateness is not the platform's alone")
         return out
-    late = late_intervals(records[i0:min(i1 + SAMPLE_HZ, len(records))], a_ns, b_ns)
+    reported = records[i0:min(i1 + SAMPLE_HZ, len(records))]      # late wake-ups come a sample after
+    late = late_intervals(reported, a_ns, b_ns)
     together = late.get(cpus[0], []) if cpus else []
     for c in cpus[1:]:
         together = _intersect(together, late.get(c, []))
@@ -183,7 +184,7 @@ def witness_criteria(records: list[dict], a_ns: int, b_ns: int, window_ns: int) 
         f"cpu{c} {v:.2f} ms" for c, v in per_cpu.items())
     control = [int(c) for c in sel[-1].get("control_cpus", [])]
     if len(control) == 1:
-        stall_ns, stall_at, late_ns = _timer_stall(records[i0:min(i1 + SAMPLE_HZ, len(records))], control[0], a_ns, b_ns)
+        stall_ns, stall_at, late_ns = _timer_stall(reported, control[0], a_ns, b_ns)
         if stall_ns:
             note += (f"; the control thread's cpu{control[0]}: its canary's timer {stall_ns / 1e6:.2f} ms late at "
                      f"+{(stall_at - a_ns) / 1e9:.2f} s (woken {late_ns / 1e6:.2f} ms late, the rest on its run queue)")
